@@ -60,10 +60,19 @@ class CameraMotionPlan:
     def index_at(self, t: float) -> int:
         return int(round((t - self.t[0]) / self.dt))
 
-    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(q, qd, qdd) at t (nearest sample; at rest before and after the plan)."""
-        i = min(max(self.index_at(t), 0), self.t.size - 1)
-        return self.q[i], self.qd[i], self.qdd[i]
+    def sample(self, t: float) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+        """(q, qd, qdd) at t as plain floats (nearest sample; at rest before and after the plan).
+
+        Plain floats, not numpy rows: the 1 kHz controller does scalar arithmetic on them, which is several
+        times slower on numpy scalars (the tuples are made once per plan, on the first call)."""
+        rows = self.__dict__.get("_rows")
+        if rows is None:
+            rows = (*(tuple(map(tuple, a.tolist())) for a in (self.q, self.qd, self.qdd)),
+                    float(self.t[0]), self.dt, self.t.size - 1)
+            object.__setattr__(self, "_rows", rows)
+        q, qd, qdd, t0, dt, last = rows
+        i = min(max(round((t - t0) / dt), 0), last)
+        return q[i], qd[i], qdd[i]
 
 
 def _rotation_error(R_target: np.ndarray, R: np.ndarray) -> np.ndarray:
