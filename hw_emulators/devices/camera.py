@@ -158,8 +158,10 @@ class CameraDevice:
     # -- the loop ---------------------------------------------------------------------------------
     def step(self, t_ns: int) -> None:
         """Render every frame whose exposure has ended by experiment time t_ns (poses permitting)."""
-        self._drain()
         half = round(self.sensor.exposure_s * 1e9 / 2)
+        if t_ns < self.next_frame * self.frame_period_ns + half:
+            return  # nothing due: the truth samples wait in their queues (a frame period holds ~70 of them)
+        self._drain()
         while True:
             mid = self.next_frame * self.frame_period_ns
             if mid > self.duration_ns or t_ns < mid + half or self._camera.newest_ns is None:

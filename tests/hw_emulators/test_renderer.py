@@ -295,3 +295,18 @@ def test_camera_motion_blurs_the_table():
     ratio_u = np.abs(np.diff(moving, axis=1)).mean() / np.abs(np.diff(still, axis=1)).mean()
     ratio_v = np.abs(np.diff(moving, axis=0)).mean() / np.abs(np.diff(still, axis=0)).mean()
     assert ratio_u < 0.8 and ratio_v > ratio_u + 0.1  # smeared along the motion (u), much less across it
+
+
+def test_sensor_noise_field_depends_only_on_seed_and_frame_whatever_the_prefetch():
+    from hw_emulators.scene.renderer import UnitNoise
+
+    def fresh(seq: int) -> np.ndarray:
+        return UnitNoise((48, 64), seed=7).get(seq).copy()
+
+    source = UnitNoise((48, 64), seed=7)
+    for seq in (3, 4, 5, 9, 9, 2, 3):  # in order (prefetched), skipped, repeated, backwards
+        got = source.get(seq)
+        assert np.array_equal(got, fresh(seq)), seq
+    field = fresh(4)
+    assert abs(float(field.mean())) < 0.05 and abs(float(field.std()) - 1.0) < 0.05
+    assert not np.array_equal(fresh(4), UnitNoise((48, 64), seed=8).get(4))
