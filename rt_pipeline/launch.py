@@ -13,7 +13,7 @@ from pathlib import Path
 
 from rt_pipeline.config import ExperimentConfig
 from rt_pipeline.core.uio_matrices import ObserverMatrices
-from rt_pipeline.io.recorder import Recorder
+from rt_pipeline.io.recorder import RecorderProcess
 from rt_pipeline.nodes.truth import TruthLog
 from rt_pipeline.nodes.workstation import BusFrames, LinkVelocities, Workstation
 from rt_pipeline.rt.clock import SimClock
@@ -22,6 +22,8 @@ from rt_pipeline.rt.lockstep import LockstepRuntime, MemoryBus, MemorySerialLink
 DEVICE_ORDER = ("puma", "two_link", "camera")
 #: the simulated clock at the experiment's t = 0 in lockstep runs (positive, as MCAP time stamps must be)
 EPOCH_NS = 1_000_000_000_000
+#: lockstep: the devices stop this long after the last frame, the listeners this long after the devices
+LOCKSTEP_TAIL_NS = 50_000_000
 
 
 def device_module(cfg: ExperimentConfig, device: str):
@@ -55,7 +57,7 @@ class RecorderComponent:
 
     name = "recorder"
 
-    def __init__(self, bus, recorder: Recorder, clock: SimClock) -> None:
+    def __init__(self, bus, recorder: RecorderProcess, clock: SimClock) -> None:
         self.period_ns = 1_000_000
         self.start_time_ns = -10**15
         self.end_time_ns = 10**15
@@ -91,13 +93,19 @@ def run_lockstep(cfg: ExperimentConfig, matrices: ObserverMatrices, seed: int = 
     velocity_sent = bus.subscribe_fifo("rtp/puma/velocity", 1 << 16)
     workstation = Workstation(cfg, matrices, bus, BusFrames(bus, clock_ns=clock.now_ns), LinkVelocities(link),
                               clock_ns=clock.now_ns)
-    end_ns = max(c.end_time_ns for c in (*components, workstation))
+    # The run ends with the measured experiment (its last frame) rather than with the robots' post-rolls,
+    # which only bring the arms to rest; the listeners go on a little longer to take what is still in flight.
+    last_frame_ns = round(cfg.experiment.duration_s * 1e9 + 1e9 / cfg.camera.frame_rate_hz)
+    devices_end_ns = min(max(c.end_time_ns for c in components), last_frame_ns + LOCKSTEP_TAIL_NS)
+    end_ns = devices_end_ns + LOCKSTEP_TAIL_NS
     components += [truth, workstation]
     recorder = None
     if recording is not None:
-        recorder = Recorder(recording, cfg.to_dict())
+        recorder = RecorderProcess(recording, cfg.to_dict())
         components.append(RecorderComponent(bus, recorder, clock))
-    runtime = LockstepRuntime([_GatedComponent(c, EPOCH_NS) for c in components], clock)
+    clock.sleep_until(EPOCH_NS + min(c.start_time_ns for c in components[:len(DEVICE_ORDER)]))
+    runtime = LockstepRuntime([_GatedComponent(c, EPOCH_NS, devices_end_ns if i < len(DEVICE_ORDER) else None)
+                               for i, c in enumerate(components)], clock)
     runtime.run(EPOCH_NS + end_ns)
     sent = []
     while (s := velocity_sent.try_recv()) is not None:
@@ -118,12 +126,12 @@ class _GatedComponent:
     """Runs a component only inside [start_time_ns, end_time_ns] of the experiment's clock, which is the
     simulated clock minus the epoch; the component's messages carry epoch + experiment time."""
 
-    def __init__(self, component, epoch_ns: int) -> None:
+    def __init__(self, component, epoch_ns: int, end_ns: int | None = None) -> None:
         self.c = component
         self.name = component.name
         self.period_ns = component.period_ns
         self.start = component.start_time_ns
-        self.end = component.end_time_ns
+        self.end = component.end_time_ns if end_ns is None else min(component.end_time_ns, end_ns)
         self.epoch = epoch_ns
         if hasattr(component, "epoch_ns"):
             component.epoch_ns = epoch_ns
@@ -186,7 +194,7 @@ def run_realtime(cfg: ExperimentConfig, config_arg, gains, seed: int = 0, record
         puma_end, workstation_end = pty.url_a, pty.url_b
     else:
         puma_end, workstation_end = cfg.link.url, cfg.link.url
-    recorder = Recorder(recording, cfg.to_dict())
+    recorder = RecorderProcess(recording, cfg.to_dict())
     everything = bus.subscribe_fifo("rtp/**", 1 << 16)
     health = bus.subscribe_fifo(keys.ALL_HEALTH, 4096)
     control = bus.publisher("rtp/launcher/control")
@@ -196,6 +204,7 @@ def run_realtime(cfg: ExperimentConfig, config_arg, gains, seed: int = 0, record
         while not stop_recording.is_set():
             sample = everything.try_recv()
             if sample is None:
+                recorder.flush()  # to the writer process: a launcher killed now loses nothing it took
                 time.sleep(0.005)  # drain in batches: the log time is when the recorder took the message
                 continue
             recorder.add(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic_ns())

@@ -8,19 +8,29 @@ recorder got it, its publish time the sender's sample time. The resolved config 
 metadata records ("rtp.config", "rtp.run"). Writing is append-only and the summary is written on ``close``; a
 run that dies leaves a file whose messages up to the fault ``read_recording`` still reads (the library's
 non-seeking reader).
+
+``RecorderProcess`` has the same interface and does the decoding, JSON and compression in a process of its own
+(fed in batches through a pipe), so a run's loop only appends to a list: that work costs about as much as the
+whole lockstep simulation, and on two cores it runs beside it. If the run's process dies, the writer sees the
+pipe close and finishes the file.
 """
 
 from __future__ import annotations
 
 import base64
+import contextlib
 import dataclasses
 import json
+import pickle
+import subprocess
+import sys
 from collections import defaultdict
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
 
@@ -43,13 +53,17 @@ FOXGLOVE_RAW_IMAGE = {
     },
 }
 _FIELDS: dict[type, tuple[str, ...]] = {}
+_SCHEMAS: dict[type, dict] = {}
 
 
 def _schema_for(cls: type) -> dict:
+    if cls in _SCHEMAS:
+        return _SCHEMAS[cls]
     props = {}
     for f in dataclasses.fields(cls):
         props[f.name] = {"type": "integer"} if f.type in ("int",) else {}
-    return {"type": "object", "title": cls.__name__, "properties": props}
+    schema = _SCHEMAS[cls] = {"type": "object", "title": cls.__name__, "properties": props}
+    return schema
 
 
 class Recorder:
@@ -106,7 +120,7 @@ class Recorder:
             record = {name: getattr(msg, name) for name in names}
             record["type"] = cls.__name__
             channel = self._channel(key, f"rtp.{cls.__name__}", _schema_for(cls))
-        self._writer.add_message(channel, log_time=int(log_time_ns), data=json.dumps(record).encode(),
+        self._writer.add_message(channel, log_time=int(log_time_ns), data=orjson.dumps(record),
                                  publish_time=int(msg.sample_time_ns), sequence=self._seq[key])
         self._seq[key] += 1
         self.counts[key] += 1
@@ -119,6 +133,112 @@ class Recorder:
             self._writer.finish()
             self._fh.close()
             self.closed = True
+
+
+class RecorderProcess:
+    """``Recorder`` in a child process (``python -m rt_pipeline.io.recorder``): ``add`` appends to a batch, and
+    full batches are pickled down the child's stdin in order.
+
+    ``counts`` (per key) is kept here, as messages are handed over; ``bad`` (undecodable messages) is known once
+    ``close()`` has returned. ``close`` waits for the writer to finish the file (the summary), up to ``timeout_s``.
+    """
+
+    def __init__(self, path: str | Path, config: dict | None = None, run: dict | None = None,
+                 batch: int = 256, timeout_s: float = 120.0) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._proc = subprocess.Popen([sys.executable, "-m", "rt_pipeline.io.recorder", str(self.path)],
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        self._batch: list[tuple[str, bytes, int]] = []
+        self._batch_size = batch
+        self._timeout_s = timeout_s
+        self.counts: dict[str, int] = defaultdict(int)
+        self.bad = 0
+        self.closed = False
+        self._send(("open", config, run))
+
+    def _send(self, item: tuple) -> None:
+        try:
+            pickle.dump(item, self._proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            self._proc.stdin.flush()
+        except (BrokenPipeError, OSError) as exc:
+            raise RuntimeError(f"{self.path}: the recorder process is gone ({exc})") from None
+
+    def add(self, key: str, data: bytes, log_time_ns: int) -> None:
+        self._batch.append((key, data, log_time_ns))
+        self.counts[key] += 1
+        if len(self._batch) >= self._batch_size:
+            self.flush()
+
+    def flush(self) -> None:
+        """Hand the pending batch to the writer now (it is sent anyway when full)."""
+        if self._batch:
+            self._send(("messages", self._batch))
+            self._batch = []
+
+    def add_metadata(self, name: str, values: dict[str, Any]) -> None:
+        self.flush()
+        self._send(("metadata", name, values))
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            self.flush()
+            self._send(("close",))
+            self._proc.stdin.close()
+            out = self._proc.stdout.read()  # the writer's reply once the file is finished
+            self._proc.wait(timeout=self._timeout_s)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            raise RuntimeError(f"{self.path}: the recorder did not finish within {self._timeout_s:g} s") from None
+        if self._proc.returncode != 0:
+            raise RuntimeError(f"{self.path}: the recorder process exited with status {self._proc.returncode}")
+        with contextlib.suppress(ValueError):
+            self.bad = int(json.loads(out or b"{}").get("bad", 0))
+
+
+def _fast_chunk_compression() -> None:
+    """mcap's writer compresses each chunk with ``zstandard.compress`` (level 3); level 1 is six times faster
+    on camera frames for a file 7 % larger (measured on a 9 s run). Done only in the writer process."""
+    import mcap.writer
+    import zstandard
+
+    if hasattr(mcap.writer, "zstandard"):
+        compressor = zstandard.ZstdCompressor(level=1)
+        mcap.writer.zstandard = type("_Level1Zstd", (), {"compress": staticmethod(compressor.compress)})
+
+
+def _writer_main(path: str) -> int:
+    """The child's loop: unpickle items from stdin until "close" or end of input (the parent died)."""
+    source = sys.stdin.buffer
+    _fast_chunk_compression()
+    recorder: Recorder | None = None
+    try:
+        while True:
+            try:
+                item = pickle.load(source)
+            except EOFError:
+                break
+            kind = item[0]
+            if kind == "open":
+                recorder = Recorder(path, item[1], item[2])
+            elif recorder is None:
+                raise RuntimeError("the first item must be 'open'")
+            elif kind == "messages":
+                add = recorder.add
+                for key, data, t in item[1]:
+                    add(key, data, t)
+            elif kind == "metadata":
+                recorder.add_metadata(item[1], item[2])
+            elif kind == "close":
+                break
+    finally:
+        if recorder is not None:
+            recorder.close()
+    sys.stdout.write(json.dumps({"bad": recorder.bad if recorder else 0}))
+    return 0
 
 
 @dataclasses.dataclass
@@ -178,3 +298,6 @@ def _metadata_records(fh) -> Iterator[Any]:
         if isinstance(record, Metadata):
             yield record
 
+
+if __name__ == "__main__":
+    sys.exit(_writer_main(sys.argv[1]))

@@ -1,0 +1,86 @@
+"""The recorder: the writer process gives the same file content as the in-process writer, and a run that dies
+leaves a readable recording of everything it handed over."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+
+from rt_pipeline.io.recorder import Recorder, RecorderProcess, read_recording
+from rt_pipeline.wire.messages import CameraVelocity, FrameHeader, RobotState
+
+
+def _messages(n: int) -> list[tuple[str, bytes, int]]:
+    out = []
+    rng = np.random.default_rng(3)
+    for k in range(n):
+        t = 1_000_000_000 + k * 1_000_000
+        q = tuple(float(v) for v in rng.normal(size=6))
+        out.append(("rtp/puma/state", RobotState(k, t, q, q, (0.1, 0.2, 0.3), (1.0, 0.0, 0.0, 0.0)).encode(), t))
+        if k % 33 == 0:
+            out.append(("rtp/puma/velocity", CameraVelocity(k, t, (0.01, 0.0, 0.0), (0.0, 0.0, 0.07)).encode(), t))
+            img = rng.integers(0, 256, (12, 16), dtype=np.uint8)
+            header = FrameHeader(k, t, 16, 12, 16, FrameHeader.GREY8, 5_000_000)
+            out.append(("rtp/camera/frame", header.encode() + img.tobytes(), t))
+    out.append(("rtp/puma/state", b"\x01\x02 not a message", 2_000_000_000))
+    return out
+
+
+def test_writer_process_writes_what_the_in_process_writer_writes(tmp_path):
+    msgs = _messages(700)
+    paths = tmp_path / "inline.mcap", tmp_path / "process.mcap"
+    for cls, path in zip((Recorder, RecorderProcess), paths, strict=True):
+        rec = cls(path, {"experiment": {"id": "x"}})
+        for key, data, t in msgs:
+            rec.add(key, data, t)
+        rec.add_metadata("rtp.run", {"seed": 4})
+        rec.close()
+        assert rec.bad == 1
+    a, b = (read_recording(p) for p in paths)
+    assert a.complete and b.complete
+    assert a.topics == b.topics and a.log_times == b.log_times
+    assert b.run == {"seed": 4} and b.config == {"experiment": {"id": "x"}}
+    assert len(b.topics["rtp/puma/state"]) == 700
+    frames = list(b.frames())
+    assert len(frames) == 22 and frames[0][1].shape == (12, 16)
+
+
+_DYING_RUN = textwrap.dedent("""
+    import os, signal, sys
+    from rt_pipeline.io.recorder import RecorderProcess
+    from rt_pipeline.wire.messages import RobotState
+    rec = RecorderProcess(sys.argv[1], {"experiment": {"id": "dies"}}, batch=64)
+    for k in range(500):
+        t = 1_000_000_000 + k * 1_000_000
+        msg = RobotState(k, t, (0.0,) * 6, (0.0,) * 6, (0.0,) * 3, (1.0, 0.0, 0.0, 0.0))
+        rec.add("rtp/puma/state", msg.encode(), t)
+    rec.flush()
+    print(rec._proc.pid, flush=True)
+    os.kill(os.getpid(), signal.SIGKILL)
+""")
+
+
+def test_a_killed_run_leaves_every_handed_over_message_readable(tmp_path):
+    path = tmp_path / "dies.mcap"
+    proc = subprocess.run([sys.executable, "-c", _DYING_RUN, str(path)], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == -signal.SIGKILL
+    writer_pid = int(proc.stdout.strip())
+    try:  # the writer sees its input close and finishes the file on its own
+        deadline = time.monotonic() + 30.0
+        while not (path.exists() and read_recording(path).complete) and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(writer_pid, signal.SIGKILL)
+    rec = read_recording(path)
+    assert rec.complete
+    assert [m["seq"] for m in rec.topics["rtp/puma/state"]] == list(range(500))
+    assert rec.config["experiment"]["id"] == "dies"
