@@ -46,12 +46,23 @@ class CameraMotionPlan:
     q: np.ndarray
     qd: np.ndarray
     qdd: np.ndarray
-    twist_commanded: np.ndarray  # the camera-frame twist the plan realises (profile inside [0, duration])
+    tool: puma560.ToolTransform
     pre_roll_s: float
     duration_s: float
     post_roll_s: float
     min_manipulability: float
     damped_steps: int
+
+    @property
+    def twist_commanded(self) -> np.ndarray:
+        """(n, 6) camera-frame twist (v_c, omega) the plan realises (the profile inside [0, duration]); made on
+        first use, as only checks need it (some 10 000 forward kinematics)."""
+        cached = self.__dict__.get("_twist")
+        if cached is None:
+            cached = np.array([puma560.camera_state_floats(self.q[i], self.qd[i], self.tool)[4:]
+                               for i in range(self.t.size)]).reshape(-1, 6)
+            object.__setattr__(self, "_twist", cached)
+        return cached
 
     @property
     def dt(self) -> float:
@@ -175,10 +186,14 @@ def plan_camera_motion(twist: Twist, duration_s: float, T_start: np.ndarray, q_g
         damped += int(manip < puma560.DEFAULT_MIN_MANIPULABILITY)
         if k == n:
             break
-        # explicit midpoint on q' = J^-1(q) u(t): O(dt^2) in the pose (about 1e-7 rad over a run), while the
-        # twist at each sample is exact for the planned q, which is what the PID follows
-        mid, _ = _joint_rate(q[k] + 0.5 * dt * rate, twist(t + 0.5 * dt), tool)
-        q[k + 1] = q[k] + dt * mid
+        # q' = J^-1(q) u(t) by two-step Adams-Bashforth (explicit midpoint for the first step): O(dt^2) in the
+        # pose (below 1e-7 rad over a run) with one Jacobian solve per sample, while the twist at each sample is
+        # exact for the planned q, which is what the PID follows
+        if k == 0:
+            mid, _ = _joint_rate(q[0] + 0.5 * dt * rate, twist(0.5 * dt), tool)
+            q[1] = q[0] + dt * mid
+        else:
+            q[k + 1] = q[k] + dt * (1.5 * rate - 0.5 * qd[k - 1])
     qdd = np.gradient(qd, dt, axis=0, edge_order=2)
 
     pre = _pre_roll(q0, qd[0], qdd[0], limits)
@@ -193,9 +208,7 @@ def plan_camera_motion(twist: Twist, duration_s: float, T_start: np.ndarray, q_g
     all_q = np.vstack([pre_q, q, post_q])
     all_qd = np.vstack([pre_qd, qd, post_qd])
     all_qdd = np.vstack([pre_qdd, qdd, post_qdd])
-    commanded = np.array([puma560.camera_state_floats(all_q[i], all_qd[i], tool)[4:] for i in range(times.size)]
-                         ).reshape(-1, 6)
-    return CameraMotionPlan(times, all_q, all_qd, all_qdd, commanded, m * dt, duration_s, post.duration,
+    return CameraMotionPlan(times, all_q, all_qd, all_qdd, tool, m * dt, duration_s, post.duration,
                             min_manip, damped)
 
 

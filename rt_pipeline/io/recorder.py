@@ -20,10 +20,13 @@ from __future__ import annotations
 import base64
 import contextlib
 import dataclasses
+import fcntl
 import json
 import pickle
+import queue
 import subprocess
 import sys
+import threading
 from collections import defaultdict
 from collections.abc import Iterator
 from pathlib import Path
@@ -137,7 +140,8 @@ class Recorder:
 
 class RecorderProcess:
     """``Recorder`` in a child process (``python -m rt_pipeline.io.recorder``): ``add`` appends to a batch, and
-    full batches are pickled down the child's stdin in order.
+    full batches are pickled down the child's stdin in order by a sender thread. ``flush()`` hands over the
+    pending batch; ``sync()`` also waits until it is in the pipe (what a crash of this process cannot lose).
 
     ``counts`` (per key) is kept here, as messages are handed over; ``bad`` (undecodable messages) is known once
     ``close()`` has returned. ``close`` waits for the writer to finish the file (the summary), up to ``timeout_s``.
@@ -149,20 +153,46 @@ class RecorderProcess:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._proc = subprocess.Popen([sys.executable, "-m", "rt_pipeline.io.recorder", str(self.path)],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        with contextlib.suppress(AttributeError, OSError):  # fewer, larger writes (Linux; best effort)
+            fcntl.fcntl(self._proc.stdin.fileno(), fcntl.F_SETPIPE_SZ, 1 << 20)
         self._batch: list[tuple[str, bytes, int]] = []
         self._batch_size = batch
         self._timeout_s = timeout_s
         self.counts: dict[str, int] = defaultdict(int)
         self.bad = 0
         self.closed = False
+        # a sender thread pickles and writes, so that add() never waits for the writer (os.write frees the GIL)
+        self._queue: queue.Queue = queue.Queue(maxsize=4096)
+        self._error: BaseException | None = None
+        self._sender = threading.Thread(target=self._send_loop, name="recorder-sender", daemon=True)
+        self._sender.start()
         self._send(("open", config, run))
 
     def _send(self, item: tuple) -> None:
-        try:
-            pickle.dump(item, self._proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
-            self._proc.stdin.flush()
-        except (BrokenPipeError, OSError) as exc:
-            raise RuntimeError(f"{self.path}: the recorder process is gone ({exc})") from None
+        if self._error is not None:
+            raise RuntimeError(f"{self.path}: the recorder process is gone ({self._error})")
+        self._queue.put(item)
+
+    def _send_loop(self) -> None:
+        stdin = self._proc.stdin
+        while True:
+            item = self._queue.get()
+            try:
+                if item is None:
+                    stdin.close()
+                    return
+                if self._error is None:
+                    pickle.dump(item, stdin, protocol=pickle.HIGHEST_PROTOCOL)
+                    stdin.flush()
+            except (BrokenPipeError, OSError, ValueError) as exc:
+                self._error = exc
+            finally:
+                self._queue.task_done()
+
+    def sync(self) -> None:
+        """Wait until everything handed over so far is in the writer's pipe."""
+        self.flush()
+        self._queue.join()
 
     def add(self, key: str, data: bytes, log_time_ns: int) -> None:
         self._batch.append((key, data, log_time_ns))
@@ -187,7 +217,10 @@ class RecorderProcess:
         try:
             self.flush()
             self._send(("close",))
-            self._proc.stdin.close()
+            self._queue.put(None)
+            self._sender.join(self._timeout_s)
+            if self._error is not None:
+                raise RuntimeError(f"{self.path}: the recorder process is gone ({self._error})")
             out = self._proc.stdout.read()  # the writer's reply once the file is finished
             self._proc.wait(timeout=self._timeout_s)
         except subprocess.TimeoutExpired:

@@ -61,7 +61,7 @@ _DYING_RUN = textwrap.dedent("""
         t = 1_000_000_000 + k * 1_000_000
         msg = RobotState(k, t, (0.0,) * 6, (0.0,) * 6, (0.0,) * 3, (1.0, 0.0, 0.0, 0.0))
         rec.add("rtp/puma/state", msg.encode(), t)
-    rec.flush()
+    rec.sync()
     print(rec._proc.pid, flush=True)
     os.kill(os.getpid(), signal.SIGKILL)
 """)
