@@ -303,6 +303,28 @@ def cmd_run(args: argparse.Namespace) -> int:
     return _finish_report(rec_path, out_dir, args.json, {"wall_time_s": elapsed})
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    from rt_pipeline.bench import plot, print_table, run_bench
+    from rt_pipeline.launch import LaunchError
+
+    cfg = _load_with_overrides(args)
+    out_dir = Path(args.out)
+    print(f"{cfg.experiment.id}: real-time pipeline for {cfg.experiment.duration_s:g} s with side baselines",
+          flush=True)
+    try:
+        result = run_bench(cfg, args.config, out_dir, seed=args.seed, status=not args.quiet)
+    except LaunchError as exc:
+        print(f"rtp bench: {exc}", file=sys.stderr)
+        return 1
+    print_table(result.report)
+    figure = plot(result, Path(args.plot) if args.plot else out_dir / f"{cfg.experiment.id}_bench.png")
+    print(f"figure: {figure}")
+    if args.json:
+        _write_json(args.json, {**result.report, "figure": str(figure)})
+        print(f"json: {args.json}")
+    return 0
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     return _finish_report(Path(args.log), Path(args.out) if args.out else Path(args.log).parent, args.json)
 
@@ -399,6 +421,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="PATH")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("bench", help="latency of every stage of the real-time pipeline, beside bare baselines")
+    p.add_argument("config", nargs="?", default=None, help="experiment config (default: exp2_set1)")
+    p.add_argument("--duration", type=_positive_float, default=None, help="seconds (default: config)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", metavar="DIR", default="out/bench")
+    p.add_argument("--json", metavar="PATH")
+    p.add_argument("--plot", metavar="PATH", help="PNG of the latency distributions (default: in --out)")
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("report", help="the report of a recorded run")
     p.add_argument("log", help="an MCAP recording of `rtp run`")

@@ -168,10 +168,15 @@ def _spawn(name: str, args: list[str], run_dir: Path) -> _Process:
 
 
 def run_realtime(cfg: ExperimentConfig, config_arg, gains, seed: int = 0, recording: Path | None = None,
-                 status: bool = True, ready_timeout_s: float = 60.0, lead_s: float = 0.5) -> dict:
+                 status: bool = True, ready_timeout_s: float = 60.0, lead_s: float = 0.5,
+                 on_bus=None) -> dict:
     """Make the pty pair and the zenoh hub, start the four processes, wait until each reports READY, start them
     on a common t0, record every stream, and shut everything down on completion, on Ctrl-C or when a process
-    dies (LaunchError naming it; the recording so far is kept and readable)."""
+    dies (LaunchError naming it; the recording so far is kept and readable).
+
+    ``on_bus(bus, hub)`` (optional) is called once the launcher's session is up, before the processes start
+    (``rtp bench`` attaches its probes there). The result holds the recording's path, the loops' health, the
+    workstation's counters and, per process, the statistics it printed when its loop ended."""
     import json
     import threading
     import time
@@ -194,6 +199,8 @@ def run_realtime(cfg: ExperimentConfig, config_arg, gains, seed: int = 0, record
         puma_end, workstation_end = pty.url_a, pty.url_b
     else:
         puma_end, workstation_end = cfg.link.url, cfg.link.url
+    if on_bus is not None:
+        on_bus(bus, hub)
     recorder = RecorderProcess(recording, cfg.to_dict())
     everything = bus.subscribe_fifo("rtp/**", 1 << 16)
     health = bus.subscribe_fifo(keys.ALL_HEALTH, 4096)
@@ -306,7 +313,24 @@ def run_realtime(cfg: ExperimentConfig, config_arg, gains, seed: int = 0, record
             pty.close()
     if failure is not None:
         raise failure
-    return {"recording": str(recording), "loops": loops, "counters": counters}
+    return {"recording": str(recording), "loops": loops, "counters": counters,
+            "process_stats": _process_stats(run_dir)}
+
+
+def _process_stats(run_dir: Path) -> dict:
+    """What each process printed on its last lines: the devices' loop statistics, the workstation's samples."""
+    import json
+
+    out = {}
+    for log in sorted(run_dir.glob("*.log")):
+        for line in reversed(log.read_text(errors="replace").splitlines()):
+            if line.startswith('{"device_stats"'):
+                out[log.stem] = json.loads(line)["device_stats"]
+                break
+            if line.startswith('{"workstation"'):
+                out[log.stem] = json.loads(line)["workstation"]
+                break
+    return out
 
 
 def _workstation_counters(log: Path) -> dict:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import time
 from collections import deque
 from collections.abc import Mapping
 
@@ -23,6 +24,7 @@ from hw_emulators.lab import START_ROTATION, LabOptions
 from hw_emulators.models import two_link
 from hw_emulators.scene.renderer import MarkerPose, SceneModel, SceneRenderer, SensorModel
 from hw_emulators.scene.scenario import Layout, Scenario
+from rt_pipeline.rt.stats import Histogram
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import FrameHeader, RobotState, WireError, decode
 
@@ -116,6 +118,7 @@ class CameraDevice:
         self.bad_messages = 0
         self.late_poses = 0  # frames rendered before the poses over their whole exposure had arrived
         self.last_render_ns = 0
+        self.render_us = Histogram()  # poses in to frame published (render, sensor model, encode, put)
         self.epoch_ns = 0  # the sender's clock at the experiment's t = 0 (set by the runtime)
 
     # -- inputs -----------------------------------------------------------------------------------
@@ -174,6 +177,7 @@ class CameraDevice:
 
     def _render(self, mid_ns: int) -> None:
         """Render the frame exposed around ``mid_ns`` (the sender's clock, like the truth samples)."""
+        start = time.perf_counter_ns()
         frame = self.renderer.render(mid_ns, self._camera_pose, self._marker, self._arm if self.moving else None,
                                      seq=self.next_frame)
         image = np.ascontiguousarray(frame.image)
@@ -181,8 +185,13 @@ class CameraDevice:
         header = FrameHeader(self.next_frame, mid_ns, w, h, w, FrameHeader.GREY8,
                              round(self.sensor.exposure_s * 1e9))
         self.frame_pub.put(header.encode() + image.tobytes())
+        self.last_render_ns = time.perf_counter_ns() - start
+        self.render_us.add(self.last_render_ns / 1e3)
         self.next_frame += 1
         self.rendered += 1
+
+    def stats(self) -> dict:
+        return {"render_us": self.render_us.percentiles(), "rendered": self.rendered, "late_poses": self.late_poses}
 
 
 def lockstep_component(config: Mapping, bus, serial_link=None, seed: int = 0, cache: dict | None = None

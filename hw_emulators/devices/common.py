@@ -92,4 +92,21 @@ def run_realtime(component: DeviceComponent, session, fifo_priority: int | None 
     loop.run(step, lambda: stop["flag"] or loop.next_deadline_ns > end_ns)
     health.put(health_message(loop.stats, seq, clock.now_ns(), STOPPING).encode())
     time.sleep(0.05)  # let the last messages leave
+    print(device_stats_line(component, loop.stats), file=sys.stderr, flush=True)
     return 0
+
+
+#: the first characters of the line a device prints on stderr (its log) when its loop ends
+STATS_PREFIX = '{"device_stats"'
+
+
+def device_stats_line(component: DeviceComponent, stats) -> str:
+    """One JSON line: the loop's wake-up lateness and compute time (percentiles, us), ticks, missed periods,
+    and whatever the component adds (``stats()``: e.g. the camera's render times). Read by ``rtp bench``."""
+    out = {"name": component.name, "period_us": component.period_ns / 1e3, "ticks": stats.ticks,
+           "missed": stats.missed, "overruns": stats.overruns, "lateness_us": stats.lateness_us.percentiles(),
+           "compute_us": stats.compute_us.percentiles()}
+    extra = getattr(component, "stats", None)
+    if callable(extra):
+        out.update(extra())
+    return json.dumps({"device_stats": out})

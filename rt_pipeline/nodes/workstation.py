@@ -122,6 +122,7 @@ class WorkstationCounters:
     observer_errors: int = 0
     track_us: list[float] = field(default_factory=list)
     observer_us: list[float] = field(default_factory=list)
+    serial_us: list[float] = field(default_factory=list)  # velocity sample time -> decoded here
 
 
 def tracker_config(cfg: ExperimentConfig) -> TrackerConfig:
@@ -156,7 +157,8 @@ class Workstation:
         self.results: list[tuple[int, tuple, tuple, tuple, int, int]] = []  # (t, pixel, x_hat, position, q, st)
 
     def step(self, t_ns: int) -> None:
-        for sample, _received in self.velocities.poll():
+        for sample, received in self.velocities.poll():
+            self.counters.serial_us.append((received - sample.sample_time_ns) / 1e3)
             self.velocity.add(sample.sample_time_ns, (*sample.v_c, *sample.omega))
             self.velocity_pub.put(CameraVelocity(sample.seq, sample.sample_time_ns, sample.v_c,
                                                  sample.omega).encode())
@@ -293,7 +295,9 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps({"workstation": {"frames": ws.counters.frames, "tracked": ws.counters.tracked,
                                           "velocities": ws.counters.velocities,
                                           "crc_errors": reader.decoder.crc_errors,
-                                          "sequence_gaps": reader.decoder.sequence_gaps}}), file=sys.stderr)
+                                          "sequence_gaps": reader.decoder.sequence_gaps,
+                                          "serial_us": ws.counters.serial_us, "track_us": ws.counters.track_us,
+                                          "observer_us": ws.counters.observer_us}}), file=sys.stderr)
         return 0
     finally:
         reader.stop()

@@ -55,6 +55,11 @@ class Histogram:
             running += c
         return self.max
 
+    def percentiles(self) -> dict[str, float]:
+        """{n, p50, p90, p99, p999, max} (us), the layout of ``rtp bench``'s JSON."""
+        return {"n": self.count, "p50": self.quantile(0.5), "p90": self.quantile(0.9), "p99": self.quantile(0.99),
+                "p999": self.quantile(0.999), "max": self.max if self.count else math.nan}
+
     @property
     def mean(self) -> float:
         return self.total / self.count if self.count else math.nan
