@@ -118,6 +118,7 @@ class CameraDevice:
         self.bad_messages = 0
         self.late_poses = 0  # frames rendered before the poses over their whole exposure had arrived
         self.last_render_ns = 0
+        self.pose_wait_s = 0.0  # real time: how long a due frame waits for its last pose (lockstep: never)
         self.render_us = Histogram()  # poses in to frame published (render, sensor model, encode, put)
         self.epoch_ns = 0  # the sender's clock at the experiment's t = 0 (set by the runtime)
 
@@ -169,11 +170,22 @@ class CameraDevice:
             mid = self.next_frame * self.frame_period_ns
             if mid > self.duration_ns or t_ns < mid + half or self._camera.newest_ns is None:
                 return
+            if self._camera.newest_ns < self.epoch_ns + mid + half and self.pose_wait_s > 0.0:
+                self._wait_for_poses(self.epoch_ns + mid + half)
             if self._camera.newest_ns < self.epoch_ns + mid + half:
                 if t_ns < mid + half + 2 * self.frame_period_ns:
                     return  # wait for the poses a little longer
                 self.late_poses += 1
             self._render(self.epoch_ns + mid)
+
+    def _wait_for_poses(self, needed_ns: int) -> None:
+        """Real time: poll the truth queue (every 0.2 ms, up to ``pose_wait_s``) until the pose at the end of
+        the exposure is in, so a frame goes out as soon as it can be rendered."""
+        deadline = time.monotonic() + self.pose_wait_s
+        while self._camera.newest_ns is not None and self._camera.newest_ns < needed_ns \
+                and time.monotonic() < deadline:
+            time.sleep(0.0002)
+            self._drain()
 
     def _render(self, mid_ns: int) -> None:
         """Render the frame exposed around ``mid_ns`` (the sender's clock, like the truth samples)."""
@@ -211,7 +223,9 @@ def main(argv: list[str] | None = None) -> int:
         device = CameraDevice(config, session, seed=args.seed)
         period = device.frame_period_ns
         device.period_ns = period
-        device.start_time_ns = round(device.sensor.exposure_s * 1e9 / 2) + 3_000_000
+        # wake just after the exposure ends, then wait (briefly) for the pose at its end to arrive
+        device.start_time_ns = round(device.sensor.exposure_s * 1e9 / 2) + 300_000
+        device.pose_wait_s = 0.010
         return run_realtime(device, session, args.fifo)
     finally:
         session.close()

@@ -63,6 +63,68 @@ class BusFrames:
         return out
 
 
+class ArrivingFrames:
+    """Frames from a zenoh subscription whose callback stamps each arrival and hands it to a queue (no other
+    work in zenoh's thread); ``wait(timeout_s)`` blocks until a frame is there, so the workstation reacts to a
+    frame at once instead of at its next poll."""
+
+    def __init__(self, bus, key: str = keys.CAMERA_FRAME, capacity: int = 8) -> None:
+        import queue
+
+        self._queue: queue.Queue = queue.Queue(maxsize=capacity)
+        self._pending: list = []
+        self.bad = 0
+        self.dropped = 0  # frames that found the queue full (the workstation fell behind)
+
+        def on_sample(sample) -> None:
+            try:
+                self._queue.put_nowait((time.monotonic_ns(), sample.payload.to_bytes()))
+            except queue.Full:
+                self.dropped += 1
+
+        self.sub = bus.session.declare_subscriber(key, on_sample)
+
+    def wait(self, timeout_s: float) -> bool:
+        import queue
+
+        if self._pending:
+            return True
+        try:
+            self._pending.append(self._queue.get(timeout=timeout_s))
+        except queue.Empty:
+            return False
+        return True
+
+    def poll(self) -> list[FrameRecord]:
+        import queue
+
+        items, self._pending = self._pending, []
+        while True:
+            try:
+                items.append(self._queue.get_nowait())
+            except queue.Empty:
+                break
+        out = []
+        for arrival, data in items:
+            record = _frame_record(data, arrival)
+            if record is None:
+                self.bad += 1
+            else:
+                out.append(record)
+        return out
+
+
+def _frame_record(data: bytes, receive_ns: int) -> FrameRecord | None:
+    try:
+        header = decode(data)
+    except WireError:
+        return None
+    if not isinstance(header, FrameHeader) or len(data) - FrameHeader.SIZE != header.stride * header.height:
+        return None
+    pixels = np.frombuffer(data, np.uint8, offset=FrameHeader.SIZE).reshape(header.height, header.stride)
+    return FrameRecord(header, pixels[:, : header.width], receive_ns)
+
+
 class SourceFrames:
     """Frames from any ``rt_pipeline.io.frames`` source (a real camera by URL), read by a thread of its own so
     that a blocking grab never holds up the workstation; ``poll()`` hands over what has arrived."""
@@ -105,7 +167,10 @@ def frame_input(cfg: ExperimentConfig, bus):
     """The workstation's frame input from camera.source_url: the bus for zenoh:KEY, else an opened source."""
     url = cfg.camera.source_url
     if url.startswith("zenoh:"):
-        return BusFrames(bus, key=url.partition(":")[2] or keys.CAMERA_FRAME, capacity=8)
+        key = url.partition(":")[2] or keys.CAMERA_FRAME
+        if hasattr(bus, "session"):  # a zenoh session: stamp arrivals in the callback, wake on each frame
+            return ArrivingFrames(bus, key=key, capacity=8)
+        return BusFrames(bus, key=key, capacity=8)
     from rt_pipeline.io.frames import open_frame_source
 
     return SourceFrames(open_frame_source(url))
@@ -287,7 +352,10 @@ def main(argv: list[str] | None = None) -> int:
                 next_health = now + 200_000_000
                 if stop_requested(control):
                     break
-            time.sleep(0.002)  # frames come at 30 Hz; 2 ms of polling latency costs little CPU
+            if hasattr(ws.frames, "wait"):
+                ws.frames.wait(0.002)  # wakes as soon as a frame arrives; velocities wait at most 2 ms
+            else:
+                time.sleep(0.002)  # frames come at 30 Hz; 2 ms of polling latency costs little CPU
         ws.step(time.monotonic_ns() - t0)
         health.put(Health(seq, time.monotonic_ns(), 3, ws.counters.frames, ws.counters.lost, 0, 0, 0, 0, 0, 0, 0
                           ).encode())
