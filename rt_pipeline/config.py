@@ -195,6 +195,10 @@ class RealtimeConfig:
     not permit it the loops say so in one line and run normally."""
 
     fifo_priority: int = _f(50, lo=0, hi=99)
+    hang_timeout_s: float = _f(0.35, lo=0.05, hi=60.0,
+                               doc="a running process whose health (10 Hz) is older than this is hung (SIGSTOP)")
+    on_process_fault: str = _f("stop", choices=("stop", "continue"),
+                               doc="a process died or hung: stop the run (default) or go on without it")
 
 
 @dataclass(frozen=True, kw_only=True)

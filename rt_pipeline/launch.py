@@ -8,6 +8,7 @@ hardware ("external") runs the same workstation against it.
 from __future__ import annotations
 
 import importlib
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -146,6 +147,84 @@ class _GatedComponent:
 
 
 # -- the real-time runtime: one OS process per lab computer -----------------------------------------------
+#: a process silent this many hang timeouts while not stopped (runnable, sleeping) counts as hung as well
+SILENT_FACTOR = 6
+
+
+def _process_state(pid: int) -> str:
+    """The kernel's one-letter state of a process (R, S, D, T, t, Z, ...), '' when unknown (not Linux)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return ""
+    return stat.rpartition(")")[2].split()[0] if ")" in stat else ""
+
+
+class _FaultWatch:
+    """Which processes died (exit status) or hung (no health for ``hang_timeout_s`` once running).
+
+    Health comes at 10 Hz from every process once the run has started; one that stops sending it is reported
+    once: at once if the kernel says it is stopped (SIGSTOP), after ``SILENT_FACTOR`` timeouts if it is merely
+    silent (a deadlock; a loaded machine can starve a process for a few hundred ms without anything wrong);
+    so is one that exits before the end with a non-zero status or a signal. ``check()`` returns the new
+    faults, each with the launcher's clock at detection."""
+
+    def __init__(self, processes: list, hang_timeout_s: float) -> None:
+        import time
+
+        self._time = time
+        self.processes = processes
+        self.timeout_ns = round(hang_timeout_s * 1e9)
+        self.last_ns: dict[str, int] = {}
+        self.running: set[str] = set()
+        self.finished: set[str] = set()
+        self.faulted: set[str] = set()
+        self.hung: set[str] = set()
+
+    def watch_all(self) -> None:
+        now = self._time.monotonic_ns()
+        for p in self.processes:
+            self.running.add(p.name)
+            self.last_ns[p.name] = max(self.last_ns.get(p.name, now), now)
+
+    def heard(self, name: str, state: int) -> None:
+        self.last_ns[name] = self._time.monotonic_ns()
+        if state >= 2:
+            self.running.add(name)
+        if state >= 3:
+            self.finished.add(name)
+
+    def check(self) -> list[dict]:
+        now = self._time.monotonic_ns()
+        out = []
+        for p in self.processes:
+            if p.name in self.faulted:
+                continue
+            code = p.popen.poll()
+            if code is not None and code != 0:
+                tail = p.log.read_text(errors="replace").strip().splitlines()[-1:] if p.log.exists() else []
+                how = f"was killed by signal {-code}" if code < 0 else f"exited with status {code}"
+                message = f"the {p.name} process {how}" + (f": {tail[0]}" if tail and code > 0 else "") + \
+                    f" (log: {p.log})"
+                out.append(self._fault(p.name, "died", now, message))
+            elif code is None and p.name in self.running and p.name not in self.finished \
+                    and now - self.last_ns.get(p.name, now) > self.timeout_ns:
+                silent_ns = now - self.last_ns[p.name]
+                state = _process_state(p.popen.pid)
+                # stopped (SIGSTOP, a debugger): at once; silent but runnable (a loaded machine): only much later
+                if state in ("T", "t") or silent_ns > SILENT_FACTOR * self.timeout_ns:
+                    what = "stopped" if state in ("T", "t") else f"in state {state or '?'}"
+                    self.hung.add(p.name)
+                    out.append(self._fault(p.name, "hung", now, f"the {p.name} process is not responding (no "
+                                           f"health for {silent_ns / 1e9:.2f} s, {what}) (log: {p.log})"))
+        return out
+
+    def _fault(self, name: str, kind: str, now: int, message: str) -> dict:
+        self.faulted.add(name)
+        return {"process": name, "kind": kind, "detected_ns": now, "last_health_ns": self.last_ns.get(name, 0),
+                "message": message}
+
+
 class LaunchError(RuntimeError):
     """A run could not start or a process failed; the message names the process."""
 
@@ -223,6 +302,8 @@ def run_realtime(cfg: ExperimentConfig, config_arg, gains, seed: int = 0, record
     processes: list[_Process] = []
     common = ["--config", str(resolved), "--connect", hub]
     failure = None
+    faults: list[dict] = []
+    watch: _FaultWatch | None = None
     states: dict[str, Health] = {}
     try:
         for device in DEVICE_ORDER:
@@ -239,24 +320,27 @@ def run_realtime(cfg: ExperimentConfig, config_arg, gains, seed: int = 0, record
         processes.append(_spawn("workstation", ws_args, run_dir))
         names = {p.name for p in processes}
 
+        watch = _FaultWatch(processes, cfg.realtime.hang_timeout_s)
+
         def poll_health() -> None:
             while (sample := health.try_recv()) is not None:
                 msg = decode(sample.payload.to_bytes())
                 if isinstance(msg, Health):
-                    states[str(sample.key_expr).split("/")[1]] = msg
+                    name = str(sample.key_expr).split("/")[1]
+                    states[name] = msg
+                    watch.heard(name, msg.state)
 
-        def check_alive() -> None:
-            for p in processes:
-                code = p.popen.poll()
-                if code is not None and code != 0:
-                    tail = p.log.read_text().strip().splitlines()[-1:] if p.log.exists() else []
-                    raise LaunchError(f"the {p.name} process exited with status {code}"
-                                      + (f": {tail[0]}" if tail else "") + f" (log: {p.log})")
+        def check_processes(allow_continue: bool) -> None:
+            for fault in watch.check():
+                faults.append(fault)
+                if not allow_continue or cfg.realtime.on_process_fault == "stop":
+                    raise LaunchError(fault["message"])
+                print(f"rtp run: {fault['message']}; the run goes on without it", file=sys.stderr, flush=True)
 
         deadline = time.monotonic() + ready_timeout_s
         while True:
             poll_health()
-            check_alive()
+            check_processes(allow_continue=False)
             ready = {n for n, h in states.items() if h.state >= 1}
             if names <= ready:
                 break
@@ -266,21 +350,20 @@ def run_realtime(cfg: ExperimentConfig, config_arg, gains, seed: int = 0, record
         pre_roll_s = 3.0  # the robots' pre-rolls start before t = 0
         t0 = time.monotonic_ns() + round((lead_s + pre_roll_s) * 1e9)
         control.put(json.dumps({"command": "start", "t0_ns": t0}).encode())
+        watch.watch_all()  # from now on every process reports at 10 Hz until it stops
         end = t0 + round((cfg.experiment.duration_s + 3.0) * 1e9)
-        last_health = {n: time.monotonic() for n in names}
         line = _StatusLine(status)
+        next_status = 0.0
         while time.monotonic_ns() < end:
             poll_health()
-            check_alive()
-            now = time.monotonic()
-            for n, h in states.items():
-                if h.state >= 2:
-                    last_health[n] = now
-            if all(p.popen.poll() is not None for p in processes if p.name != "workstation") and \
-                    time.monotonic_ns() > t0 + round(cfg.experiment.duration_s * 1e9):
+            check_processes(allow_continue=True)
+            if all(p.popen.poll() is not None or p.name in watch.faulted for p in processes
+                   if p.name != "workstation") and time.monotonic_ns() > t0 + round(cfg.experiment.duration_s * 1e9):
                 break
-            line.update((time.monotonic_ns() - t0) / 1e9, states, recorder.counts)
-            time.sleep(0.1)
+            if time.monotonic() >= next_status:
+                line.update((time.monotonic_ns() - t0) / 1e9, states, recorder.counts)
+                next_status = time.monotonic() + 0.1
+            time.sleep(0.02)  # the hang watch's resolution: detection within hang_timeout_s + 20 ms
         line.close()
     except KeyboardInterrupt:
         failure = LaunchError("interrupted (Ctrl-C); the processes were stopped")
@@ -289,6 +372,8 @@ def run_realtime(cfg: ExperimentConfig, config_arg, gains, seed: int = 0, record
     finally:
         control.put(json.dumps({"command": "stop"}).encode())
         for p in processes:
+            if watch is not None and p.name in watch.hung:
+                p.popen.kill()  # a stopped (SIGSTOP) process cannot act on the stop command
             try:
                 p.popen.wait(timeout=5.0)
             except Exception:  # still running after the stop command: end it
@@ -306,14 +391,14 @@ def run_realtime(cfg: ExperimentConfig, config_arg, gains, seed: int = 0, record
         recorder.add_metadata("rtp.run", {"mode": "realtime", "seed": seed,
                                           "gains": gains.source if gains else "design",
                                           "t0_ns": locals().get("t0", 0), "loops": loops, "counters": counters,
-                                          "failure": str(failure) if failure else ""})
+                                          "failure": str(failure) if failure else "", "faults": faults})
         recorder.close()
         bus.close()
         if pty is not None:
             pty.close()
     if failure is not None:
         raise failure
-    return {"recording": str(recording), "loops": loops, "counters": counters,
+    return {"recording": str(recording), "loops": loops, "counters": counters, "faults": faults,
             "process_stats": _process_stats(run_dir)}
 
 

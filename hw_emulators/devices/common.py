@@ -9,7 +9,7 @@ process:
 2. publish ``Health(state=READY)`` on ``rtp/<name>/health`` until the launcher's start command arrives on
    ``rtp/launcher/control`` with the run's ``t0_ns`` (CLOCK_MONOTONIC of the experiment's t = 0);
 3. step on absolute deadlines ``t0 + k period`` (``PeriodicLoop``: missed periods are skipped and counted),
-   publish loop health at 5 Hz, stop at the component's end time or on a stop command, exit 0.
+   publish loop health at 10 Hz, stop at the component's end time or on a stop command, exit 0.
 """
 
 from __future__ import annotations
@@ -24,8 +24,9 @@ from pathlib import Path
 from typing import Protocol
 
 from rt_pipeline.rt.clock import RealClock
-from rt_pipeline.rt.handshake import CONTROL_KEY, RUNNING, STOPPING, stop_requested, wait_for_start
+from rt_pipeline.rt.handshake import CONTROL_KEY, READY, RUNNING, STOPPING, stop_requested, wait_for_start
 from rt_pipeline.rt.periodic import LoopOptions, PeriodicLoop, configure_current_thread, health_message
+from rt_pipeline.rt.stats import LoopStats
 from rt_pipeline.wire import keys
 
 
@@ -73,9 +74,13 @@ def run_realtime(component: DeviceComponent, session, fifo_priority: int | None 
     notes = configure_current_thread(LoopOptions(sched_fifo_priority=fifo_priority))
     for note in notes:
         print(f"{component.name}: {note}", file=sys.stderr)
-    loop = PeriodicLoop(LoopOptions(period_ns=component.period_ns), clock,
-                        start_ns=t0_ns + component.start_time_ns)
-    health_every = max(1, 200_000_000 // component.period_ns)
+    start_ns = t0_ns + component.start_time_ns
+    while clock.now_ns() < start_ns - 150_000_000:  # until the loop starts, say every 100 ms that we are alive
+        health.put(health_message(LoopStats(), seq, clock.now_ns(), READY).encode())
+        seq += 1
+        time.sleep(0.1)
+    loop = PeriodicLoop(LoopOptions(period_ns=component.period_ns), clock, start_ns=start_ns)
+    health_every = max(1, 100_000_000 // component.period_ns)  # 10 Hz: the launcher's hang watch
     end_ns = t0_ns + component.end_time_ns
 
     def step(deadline: int) -> None:

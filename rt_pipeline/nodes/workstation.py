@@ -349,7 +349,7 @@ def main(argv: list[str] | None = None) -> int:
                 c = ws.counters
                 health.put(Health(seq, now, 2, c.frames, c.lost, c.observer_errors, 0, 0, 0, 0, 0, 0).encode())
                 seq += 1
-                next_health = now + 200_000_000
+                next_health = now + 100_000_000  # 10 Hz: the launcher's hang watch
                 if stop_requested(control):
                     break
             if hasattr(ws.frames, "wait"):
