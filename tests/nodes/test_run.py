@@ -78,25 +78,30 @@ def test_a_killed_camera_ends_the_run_with_a_clear_message_and_a_readable_record
     path = tmp_path / "killed.mcap"
     run_dir = path.with_suffix("")
 
+    frames_seen = threading.Event()
+    count = {"n": 0}
+
+    def watch_frames(bus, _hub) -> None:
+        def on_frame(_sample) -> None:
+            count["n"] += 1
+            if count["n"] == 60:  # two seconds into the run
+                frames_seen.set()
+
+        watch_frames.sub = bus.session.declare_subscriber("rtp/camera/frame", on_frame)
+
     def kill_camera_when_running() -> None:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            try:
-                out = subprocess.run(["pgrep", "-f", f"hw_emulators.devices.camera --config {run_dir}"],
-                                     capture_output=True, text=True).stdout.split()
-            except FileNotFoundError:
-                return
-            if out and (run_dir / "camera.log").exists():
-                time.sleep(6.0)  # well into the run
-                for pid in out:
-                    os.kill(int(pid), signal.SIGKILL)
-                return
-            time.sleep(0.2)
+        if not frames_seen.wait(timeout=90):
+            return
+        out = subprocess.run(["pgrep", "-f", f"hw_emulators.devices.camera --config {run_dir}"],
+                             capture_output=True, text=True).stdout.split()
+        for pid in out:
+            os.kill(int(pid), signal.SIGKILL)
 
     killer = threading.Thread(target=kill_camera_when_running, daemon=True)
     killer.start()
     with pytest.raises(LaunchError, match="camera"):
-        run_realtime(cfg, None, gains, seed=1, recording=path, status=False)
+        run_realtime(cfg, None, gains, seed=1, recording=path, status=False, on_bus=watch_frames)
+    frames_seen.set()
     killer.join(timeout=5)
     rec = read_recording(path)
     assert rec.topics.get("rtp/camera/frame") and rec.topics.get("rtp/puma/state")
