@@ -250,6 +250,12 @@ class ObserverOptions:
     measurement_hold: str = _f("linear", choices=("linear", "zoh"))
     initial_depth_m: float = _f(1.4, lo=0.0, hi=100.0, lo_open=True)
     clamp_depth: bool = _f(True, doc="project x3_hat onto bounds.depth_m (Assumption 2.3) after each update")
+    velocity_stale_s: float = _f(0.15, lo=0.0, hi=60.0, lo_open=True,
+                                 doc="no valid velocity frame for this long: the velocity source is stale")
+    on_stale_velocity: str = _f("hold", choices=("hold", "predict"),
+                                doc="hold: freeze the estimate; predict: integrate with the last velocity")
+    max_measurement_gap_s: float = _f(0.25, lo=0.0, hi=60.0, lo_open=True,
+                                      doc="longer without a tracked frame: restart from the held depth estimate")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -73,10 +73,13 @@ class RecorderComponent:
 
 
 def run_lockstep(cfg: ExperimentConfig, matrices: ObserverMatrices, seed: int = 0,
-                 log: list | None = None, recording: Path | None = None, gains: str = "design") -> RunResult:
+                 log: list | None = None, recording: Path | None = None, gains: str = "design",
+                 faults: tuple = ()) -> RunResult:
     """Every component in one process on a simulated clock (DESIGN.md section 3): deterministic for a seed.
 
-    With ``recording`` every stream goes into that MCAP file (``rt_pipeline.io.recorder``).
+    With ``recording`` every stream goes into that MCAP file (``rt_pipeline.io.recorder``). ``faults``: a plan
+    of ``rt_pipeline.nodes.fault_injection.Fault`` (lost velocities, dropped, black or resized frames, the
+    marker out of view); what was injected is in the result's counters ("injected").
     """
     bus = MemoryBus()
     if log is not None:
@@ -84,6 +87,10 @@ def run_lockstep(cfg: ExperimentConfig, matrices: ObserverMatrices, seed: int = 
     clock = SimClock(EPOCH_NS - 3_000_000_000)  # before any robot's pre-roll
     link = MemorySerialLink(clock, baudrate=cfg.link.baudrate if cfg.link.paced else None)
     config = cfg.to_dict()
+    if faults:
+        from rt_pipeline.nodes.fault_injection import scene_windows
+
+        config["faults"] = scene_windows(tuple(faults))
     components = []
     for device in DEVICE_ORDER:
         module = device_module(cfg, device)
@@ -92,8 +99,13 @@ def run_lockstep(cfg: ExperimentConfig, matrices: ObserverMatrices, seed: int = 
         components.append(module.lockstep_component(config, bus, link, seed=seed, cache=_PLAN_CACHE))
     truth = TruthLog(bus)
     velocity_sent = bus.subscribe_fifo("rtp/puma/velocity", 1 << 16)
-    workstation = Workstation(cfg, matrices, bus, BusFrames(bus, clock_ns=clock.now_ns), LinkVelocities(link),
-                              clock_ns=clock.now_ns)
+    frames, velocities = BusFrames(bus, clock_ns=clock.now_ns), LinkVelocities(link)
+    if faults:
+        from rt_pipeline.nodes.fault_injection import FaultyFrames, FaultyVelocities
+
+        frames, velocities = FaultyFrames(frames, tuple(faults), EPOCH_NS), \
+            FaultyVelocities(velocities, tuple(faults), EPOCH_NS)
+    workstation = Workstation(cfg, matrices, bus, frames, velocities, clock_ns=clock.now_ns)
     # The run ends with the measured experiment (its last frame) rather than with the robots' post-rolls,
     # which only bring the arms to rest; the listeners go on a little longer to take what is still in flight.
     last_frame_ns = round(cfg.experiment.duration_s * 1e9 + 1e9 / cfg.camera.frame_rate_hz)
@@ -115,6 +127,8 @@ def run_lockstep(cfg: ExperimentConfig, matrices: ObserverMatrices, seed: int = 
     counters = {"steps": dict(runtime.steps), "published": dict(bus.published),
                 "frames_received": workstation.counters.frames, "crc_errors": decoder.crc_errors,
                 "sequence_gaps": decoder.sequence_gaps, "framing_errors": decoder.framing_errors}
+    if faults:
+        counters["injected"] = {**frames.injected, **velocities.injected}
     if recorder is not None:
         components[-1].step()  # the last messages
         recorder.add_metadata("rtp.run", {"mode": "lockstep", "seed": seed, "gains": gains, "t0_ns": EPOCH_NS,

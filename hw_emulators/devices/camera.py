@@ -108,6 +108,8 @@ class CameraDevice:
             base, start = layout.two_link_base, layout.target_start
             self.arm_params = two_link.TwoLinkParameters(
                 base_position_m=base, base_yaw_rad=math.atan2(start[1] - base[1], start[0] - base[0]))
+        self._out_of_view = [(float(f["start_s"]), float(f["end_s"])) for f in config.get("faults", ())
+                             if f.get("kind") == "marker_out_of_view"]
         self.camera_truth = bus.subscribe_fifo(keys.key("puma", "truth"), 4096)
         self.target_truth = bus.subscribe_fifo(keys.key("two_link", "truth"), 4096)
         self.frame_pub = bus.publisher(keys.CAMERA_FRAME)
@@ -141,7 +143,9 @@ class CameraDevice:
         T[:3, 3] = _lerp(a.position, b.position, s)
         return T
 
-    def _marker(self, t_s: float) -> MarkerPose:
+    def _marker(self, t_s: float) -> MarkerPose | None:
+        if self._out_of_view and any(a <= t_s - self.epoch_ns / 1e9 < b for a, b in self._out_of_view):
+            return None  # a fault window: the marker is not in the scene
         if not self.moving or not self._target.t:
             return self.static_marker
         a, b, s = self._target.around(t_s * 1e9)

@@ -27,8 +27,6 @@ from rt_pipeline.experiment import make_observer
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import CameraVelocity, Estimate, FrameHeader, WireError, decode
 
-STALE_VELOCITY_NS = 150_000_000
-
 
 @dataclass
 class FrameRecord:
@@ -183,7 +181,11 @@ class WorkstationCounters:
     lost: int = 0
     estimates: int = 0
     velocities: int = 0
-    stale_frames: int = 0
+    stale_frames: int = 0  # frames whose velocity source was stale (flagged)
+    stale_episodes: int = 0  # the source went stale after having worked
+    recoveries: int = 0  # ... and came back
+    held_frames: int = 0  # frames whose estimate was held (on_stale_velocity = "hold")
+    restarts: int = 0  # restarts from the held depth after a hold or a long measurement gap
     observer_errors: int = 0
     track_us: list[float] = field(default_factory=list)
     observer_us: list[float] = field(default_factory=list)
@@ -218,6 +220,9 @@ class Workstation:
         self.estimate_pub = bus.publisher(keys.ESTIMATE)
         self.velocity_pub = bus.publisher(keys.key("workstation", "velocity"))
         self.t_first_ns: int | None = None
+        self._last_update_ns = 0
+        self._restart = False
+        self._stale = False
         self.counters = WorkstationCounters()
         self.results: list[tuple[int, tuple, tuple, tuple, int, int]] = []  # (t, pixel, x_hat, position, q, st)
 
@@ -231,6 +236,17 @@ class Workstation:
         for record in self.frames.poll():
             self.process(record)
 
+    def _velocity_stale(self, t_frame_ns: int) -> bool:
+        """No velocity sample within ``observer.velocity_stale_s`` of the frame; counts episodes and recoveries."""
+        age = self.velocity.age_ns(t_frame_ns)
+        stale = age is None or age > self.cfg.observer.velocity_stale_s * 1e9
+        if stale and not self._stale and self.counters.velocities:
+            self.counters.stale_episodes += 1
+        elif not stale and self._stale:
+            self.counters.recoveries += 1
+        self._stale = stale
+        return stale
+
     def process(self, record: FrameRecord) -> Estimate:
         c = self.counters
         c.frames += 1
@@ -240,8 +256,9 @@ class Workstation:
         tracked_ns = self.clock_ns()
         c.track_us.append((time.perf_counter_ns() - start) / 1e3)
         flags = 0
-        age = self.velocity.age_ns(t_frame)
-        if age is None or age > STALE_VELOCITY_NS:
+        opts = self.cfg.observer
+        stale = self._velocity_stale(t_frame)
+        if stale:
             flags |= Estimate.FLAG_VELOCITY_STALE
             c.stale_frames += 1
         obs = self.observer
@@ -254,17 +271,29 @@ class Workstation:
             c.tracked += 1
             y = result.normalised
             start = time.perf_counter_ns()
+            t_rel = (t_frame - (self.t_first_ns or t_frame)) / 1e9
             if self.t_first_ns is None:
                 self.t_first_ns = t_frame
-                obs.reset(0.0, y, 1.0 / self.cfg.observer.initial_depth_m)
+                obs.reset(0.0, y, 1.0 / opts.initial_depth_m)
+                status = int(ObserverStatus.OK)
+            elif stale and opts.on_stale_velocity == "hold":
+                self._restart = True  # the estimate is held; integration resumes from it when velocities return
+                c.held_frames += 1
+                status = int(ObserverStatus.OK)
+            elif self._restart or t_frame - self._last_update_ns > opts.max_measurement_gap_s * 1e9:
+                # after a hold, or a gap too long to interpolate y across: restart from the held depth
+                obs.reset(t_rel, y, obs.x_hat[2])
+                self._restart = False
+                c.restarts += 1
                 status = int(ObserverStatus.OK)
             else:
-                status = int(obs.update((t_frame - self.t_first_ns) / 1e9, y,
-                                        self.velocity.callable_s(self.t_first_ns)))
+                status = int(obs.update(t_rel, y, self.velocity.callable_s(self.t_first_ns)))
                 if status < 0:
                     c.observer_errors += 1
                 if status == ObserverStatus.DEPTH_CLAMPED:
                     flags |= Estimate.FLAG_DEPTH_CLAMPED
+            if not (stale and opts.on_stale_velocity == "hold"):
+                self._last_update_ns = t_frame
             c.observer_us.append((time.perf_counter_ns() - start) / 1e3)
         estimate = Estimate(record.header.seq, t_frame, obs.x_hat, obs.position, result.pixel, status, flags,
                             self.counters.velocities, record.receive_ns, tracked_ns, self.clock_ns())
