@@ -219,6 +219,11 @@ class LinkConfig:
     url: str = _f("pty")
     baudrate: int = _f(115200, lo=300, hi=4_000_000)
     paced: bool = _f(True, doc="hold each frame for its wire time at the baud rate (a real cable's latency)")
+    max_speed_mps: float = _f(2.0, lo=0.0, hi=100.0, lo_open=True,
+                              doc="a velocity frame with |v_c| beyond this is implausible: counted, not used")
+    max_rate_radps: float = _f(5.0, lo=0.0, hi=100.0, lo_open=True,
+                               doc="the same for |omega|")
+    inject: str = _f("", doc="fault injection on the sending end: a faulty:// query, e.g. 'seed=1&bitflip=0.01'")
 
 
 @dataclass(frozen=True, kw_only=True)

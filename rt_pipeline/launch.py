@@ -99,7 +99,8 @@ def run_lockstep(cfg: ExperimentConfig, matrices: ObserverMatrices, seed: int = 
         components.append(module.lockstep_component(config, bus, link, seed=seed, cache=_PLAN_CACHE))
     truth = TruthLog(bus)
     velocity_sent = bus.subscribe_fifo("rtp/puma/velocity", 1 << 16)
-    frames, velocities = BusFrames(bus, clock_ns=clock.now_ns), LinkVelocities(link)
+    frames = BusFrames(bus, clock_ns=clock.now_ns)
+    velocities = LinkVelocities(link, max_abs=(cfg.link.max_speed_mps, cfg.link.max_rate_radps))
     if faults:
         from rt_pipeline.nodes.fault_injection import FaultyFrames, FaultyVelocities
 
@@ -292,6 +293,8 @@ def run_realtime(cfg: ExperimentConfig, config_arg, gains, seed: int = 0, record
         puma_end, workstation_end = pty.url_a, pty.url_b
     else:
         puma_end, workstation_end = cfg.link.url, cfg.link.url
+    if cfg.link.inject:  # rt_pipeline.io.faulty on the PUMA's end: a bad line, by URL
+        puma_end = f"faulty://{puma_end}?{cfg.link.inject}"
     if on_bus is not None:
         on_bus(bus, hub)
     recorder = RecorderProcess(recording, cfg.to_dict())

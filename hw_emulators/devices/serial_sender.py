@@ -17,6 +17,11 @@ import serial
 
 from rt_pipeline.wire.velocity_frame import VelocitySample, encode, wire_time_ns
 
+# faulty://<url>?<faults> (rt_pipeline.io.faulty) on the sending end too: pyserial imports the handler module by
+# name, and only when such a URL is opened, so this package keeps no code dependency on rt_pipeline.io
+if "rt_pipeline.io" not in serial.protocol_handler_packages:
+    serial.protocol_handler_packages.append("rt_pipeline.io")
+
 
 class _Queue:
     """A bounded FIFO for the paced writer thread (oldest dropped and counted when full)."""

@@ -65,7 +65,6 @@ from __future__ import annotations
 import functools
 import itertools
 import math
-import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -375,54 +374,23 @@ def _table_texture(sc: SceneModel) -> NDArray[np.uint8]:
 
 
 # -- renderer --------------------------------------------------------------------------------------------
-class UnitNoise:
-    """The standard-normal field of frame ``seq`` (float32, reproducible per (seed, seq)), made one frame ahead.
+def unit_noise(out: NDArray[np.float32], seed: int, seq: int) -> NDArray[np.float32]:
+    """The standard-normal field of frame ``seq`` into ``out`` (float32), reproducible per (seed, seq): OpenCV's
+    RNG of the calling thread, seeded for the frame (it is thread-local, so any thread draws the same field)."""
+    cv2.setRNGSeed((int(seed) * 1_000_003 + int(seq)) & 0x7FFFFFFF)
+    cv2.randn(out, 0.0, 1.0)
+    return out
 
-    The field depends on nothing but (seed, seq), so after frame k a worker thread draws frame k + 1's while the
-    caller goes on (``cv2.randn`` releases the GIL): 1.2 ms less per frame on the caller's thread. Always drawn
-    on the worker thread, whose OpenCV RNG is its own (thread-local), so the numbers are the same whether the
-    prefetch hit or not. The returned array stays valid until the next ``get``.
-    """
+
+class _SyncNoise:
+    """``unit_noise`` drawn when asked (the default; ``hw_emulators.devices.camera`` draws it a frame ahead)."""
 
     def __init__(self, shape: tuple[int, int], seed: int) -> None:
         self.seed = int(seed)
-        self._buffers = (np.zeros(shape, np.float32), np.zeros(shape, np.float32))
-        self._cv = threading.Condition()
-        self._request: int | None = None  # seq the worker is asked to draw
-        self._ready: int | None = None  # seq whose field is in _buffers[seq % 2]
-        self._worker: threading.Thread | None = None
+        self._buffer = np.zeros(shape, np.float32)
 
     def get(self, seq: int) -> NDArray[np.float32]:
-        seq = int(seq)
-        with self._cv:
-            if self._worker is None:
-                self._worker = threading.Thread(target=self._run, name="sensor-noise", daemon=True)
-                self._worker.start()
-            if self._ready != seq and self._request != seq:
-                self._wait_idle()
-                self._request = seq
-                self._cv.notify_all()
-            while self._ready != seq:
-                self._cv.wait()
-            self._request = seq + 1  # draw the next frame's while this one is used
-            self._cv.notify_all()
-            return self._buffers[seq % 2]
-
-    def _wait_idle(self) -> None:
-        while self._request is not None and self._ready != self._request:
-            self._cv.wait()
-
-    def _run(self) -> None:
-        while True:
-            with self._cv:
-                while self._request is None or self._request == self._ready:
-                    self._cv.wait()
-                seq = self._request
-            cv2.setRNGSeed((self.seed * 1_000_003 + seq) & 0x7FFFFFFF)
-            cv2.randn(self._buffers[seq % 2], 0.0, 1.0)
-            with self._cv:
-                self._ready = seq
-                self._cv.notify_all()
+        return unit_noise(self._buffer, self.seed, seq)
 
 
 class SceneRenderer:
@@ -450,7 +418,7 @@ class SceneRenderer:
         self._acc = np.zeros((self._canvas_h, self._canvas_w), np.float32)
         self._tmp = np.zeros((self._canvas_h, self._canvas_w), np.uint8)
         self._noise = np.zeros((self.height, self.width), np.float32)
-        self._unit_noise = UnitNoise((self.height, self.width), sensor.seed)
+        self.unit_noise = _SyncNoise((self.height, self.width), sensor.seed)  # any object with get(seq)
         self._ref_px = np.array([[0, 0], [self.width - 1, 0], [0, self.height - 1], [self.width - 1, self.height - 1],
                                  [self.width / 2, self.height / 2]], dtype=float)
         self._ref_rays = np.column_stack([self._ref_px, np.ones(5)]) @ np.linalg.inv(self.K).T
@@ -771,5 +739,5 @@ class SceneRenderer:
             return cv2.addWeighted(e, s.gain_dn_per_e, noise, s.gain_dn_per_e, s.black_level_dn, dtype=cv2.CV_8U)
         level = cv2.convertScaleAbs(irr)  # irradiance rounded to 0..255, the index of the sigma table
         sigma = cv2.LUT(level, self._sigma_lut)
-        cv2.multiply(self._unit_noise.get(seq), sigma, dst=self._noise)
+        cv2.multiply(self.unit_noise.get(seq), sigma, dst=self._noise)
         return cv2.addWeighted(irr, k, self._noise, 1.0, s.black_level_dn, dtype=cv2.CV_8U)

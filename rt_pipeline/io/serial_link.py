@@ -8,7 +8,8 @@
 - ``SerialReader``: reads in its own thread, feeds the streaming ``Decoder`` (a bad frame is counted and
   skipped), hands samples to the consumer through a bounded channel, and survives a port that disappears: it
   reopens with exponential backoff and counts it.
-A real port is a URL: ``/dev/ttyUSB0``, ``socket://host:port``, ``loop://`` (tests, one object for both ends).
+A real port is a URL: ``/dev/ttyUSB0``, ``socket://host:port``, ``loop://`` (tests, one object for both ends),
+or any of them wrapped in ``faulty://<url>?<faults>`` (``rt_pipeline.io.faulty``; registered on import here).
 """
 
 from __future__ import annotations
@@ -26,7 +27,10 @@ from pathlib import Path
 
 import serial
 
+from rt_pipeline.io.faulty import register_url_handler
 from rt_pipeline.wire.velocity_frame import Decoder
+
+register_url_handler()  # faulty://<inner url>?<faults> wherever a port URL is accepted
 
 
 def open_port(url: str, baudrate: int = 115200, timeout: float | None = 0.05) -> serial.SerialBase:
@@ -178,9 +182,12 @@ class SerialReader:
     def __init__(self, url: str, baudrate: int = 115200, capacity: int = 1024,
                  port_factory: Callable[[], serial.SerialBase] | None = None,
                  backoff_s: tuple[float, float] = (0.01, 1.0),
-                 clock_ns: Callable[[], int] = time.monotonic_ns, fifo_priority: int | None = None) -> None:
+                 clock_ns: Callable[[], int] = time.monotonic_ns, fifo_priority: int | None = None,
+                 max_abs: tuple[float, float] | None = None) -> None:
         self.url = url
-        self.decoder = Decoder()
+        # max_abs: (m/s, rad/s) beyond which a valid frame's values are implausible (counted as out_of_range)
+        self.decoder = Decoder() if max_abs is None else Decoder(max_abs=max_abs[0], max_abs_omega=max_abs[1])
+        self.opened = threading.Event()  # set while the port is open (tests wait for it before writing)
         self.channel = BoundedChannel(capacity)
         self.counters = ReaderCounters()
         self._factory = port_factory or (lambda: open_port(url, baudrate, timeout=0.05))
@@ -214,6 +221,7 @@ class SerialReader:
                 try:
                     port = self._factory()
                     delay = self._backoff[0]
+                    self.opened.set()
                 except (serial.SerialException, OSError) as exc:
                     self.last_error = str(exc)
                     self._stop.wait(delay)
@@ -225,6 +233,7 @@ class SerialReader:
             except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
                 # the port vanished (cable pulled, pty torn down): count it, close, reopen with backoff
                 self.counters.port_errors += 1
+                self.opened.clear()
                 self.last_error = str(exc)
                 with contextlib.suppress(Exception):
                     port.close()

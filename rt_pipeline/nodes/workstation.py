@@ -306,11 +306,11 @@ class Workstation:
 class LinkVelocities:
     """Velocity samples from a lockstep serial line (``read_arrived()``), decoded like a real port's bytes."""
 
-    def __init__(self, link) -> None:
+    def __init__(self, link, max_abs: tuple[float, float] | None = None) -> None:
         from rt_pipeline.wire.velocity_frame import Decoder
 
         self.link = link
-        self.decoder = Decoder()
+        self.decoder = Decoder() if max_abs is None else Decoder(max_abs=max_abs[0], max_abs_omega=max_abs[1])
 
     def poll(self) -> list:
         out = []
@@ -360,7 +360,8 @@ def main(argv: list[str] | None = None) -> int:
     stop = {"flag": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__("flag", True))
     bus = Bus(BusConfig(connect=tuple(args.connect)))
-    reader = SerialReader(args.serial, baudrate=cfg.link.baudrate).start()
+    reader = SerialReader(args.serial, baudrate=cfg.link.baudrate,
+                          max_abs=(cfg.link.max_speed_mps, cfg.link.max_rate_radps)).start()
     try:
         ws = Workstation(cfg, matrices, bus, frame_input(cfg, bus), ReaderVelocities(reader))
         health = bus.publisher(keys.health("workstation"))

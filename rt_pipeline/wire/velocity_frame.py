@@ -28,6 +28,8 @@ PAYLOAD_SIZE = _BODY.size + _CRC.size  # 65
 MAX_ENCODED_SIZE = PAYLOAD_SIZE + PAYLOAD_SIZE // 254 + 2  # COBS overhead + delimiter
 DELIMITER = b"\x00"
 SEQ_MODULUS = 1 << 32
+COUNTER_NAMES = ("frames_ok", "crc_errors", "framing_errors", "sequence_gaps", "duplicates", "reordered",
+                 "non_finite", "out_of_range", "bytes_in")
 
 
 @dataclass(frozen=True, slots=True)
@@ -96,12 +98,18 @@ class Decoder:
     Counters (attributes): frames_ok, crc_errors, framing_errors (bad COBS, wrong length or version, or an
     over-long run without a delimiter), sequence_gaps (number of sequence numbers skipped), duplicates
     (the same sequence number again), reordered (older than the last one; dropped), non_finite (a valid frame
-    carrying NaN or Inf; dropped), bytes_in. The buffer never holds more than ``max_frame`` bytes: an over-long
-    run is dropped and counted once, and decoding resumes after the next delimiter.
+    carrying NaN or Inf; dropped), out_of_range (a valid, finite frame with a component of v_c beyond
+    ``max_abs`` m/s or of omega beyond ``max_abs_omega`` rad/s (default: ``max_abs``); dropped; off unless
+    ``max_abs`` is given), bytes_in. The buffer never holds more than ``max_frame`` bytes: an over-long run is
+    dropped and counted once, and decoding resumes after the next delimiter. A frame rejected for its values
+    (non_finite, out_of_range) does not advance the sequence: the next accepted frame counts it as a gap.
     """
 
-    def __init__(self, max_frame: int = MAX_ENCODED_SIZE) -> None:
+    def __init__(self, max_frame: int = MAX_ENCODED_SIZE, max_abs: float | None = None,
+                 max_abs_omega: float | None = None) -> None:
         self.max_frame = max_frame
+        self.max_abs = max_abs
+        self.max_abs_omega = max_abs if max_abs_omega is None else max_abs_omega
         self._buffer = bytearray()
         self._overflowing = False
         self._last_seq: int | None = None
@@ -112,6 +120,7 @@ class Decoder:
         self.duplicates = 0
         self.reordered = 0
         self.non_finite = 0
+        self.out_of_range = 0
         self.bytes_in = 0
 
     @property
@@ -168,10 +177,23 @@ class Decoder:
         if not all(math.isfinite(v) for v in values):
             self.non_finite += 1
             return None
+        if self._out_of_range(values):
+            self.out_of_range += 1
+            return None
         if not self._accept_sequence(seq):
             return None
         self.frames_ok += 1
         return VelocitySample(seq, t_ns, (vx, vy, vz), (wx, wy, wz))
+
+    def _out_of_range(self, values: tuple[float, ...]) -> bool:
+        v_limit, w_limit = self.max_abs, self.max_abs_omega
+        if v_limit is not None and any(abs(v) > v_limit for v in values[:3]):
+            return True
+        return w_limit is not None and any(abs(w) > w_limit for w in values[3:])
+
+    def counters(self) -> dict[str, int]:
+        """All counters by name (the attributes above), e.g. for a log line or a test's comparison."""
+        return {name: getattr(self, name) for name in COUNTER_NAMES}
 
     def _accept_sequence(self, seq: int) -> bool:
         last = self._last_seq

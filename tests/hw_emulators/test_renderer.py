@@ -298,10 +298,11 @@ def test_camera_motion_blurs_the_table():
 
 
 def test_sensor_noise_field_depends_only_on_seed_and_frame_whatever_the_prefetch():
-    from hw_emulators.scene.renderer import UnitNoise
+    from hw_emulators.devices.camera import UnitNoise
+    from hw_emulators.scene.renderer import unit_noise
 
-    def fresh(seq: int) -> np.ndarray:
-        return UnitNoise((48, 64), seed=7).get(seq).copy()
+    def fresh(seq: int) -> np.ndarray:  # drawn on this thread, without a prefetch
+        return unit_noise(np.zeros((48, 64), np.float32), 7, seq)
 
     source = UnitNoise((48, 64), seed=7)
     for seq in (3, 4, 5, 9, 9, 2, 3):  # in order (prefetched), skipped, repeated, backwards

@@ -83,6 +83,7 @@ def test_reader_survives_its_port_vanishing_and_coming_back(tmp_path) -> None:
     pair = PtyPair(link_a, link_b)
     reader = SerialReader(str(link_b), backoff_s=(0.01, 0.1)).start()
     try:
+        assert reader.opened.wait(5.0)  # pyserial's open flushes input: write only once the reader is open
         writer = open_port(str(link_a))
         for seq in range(5):
             writer.write(encode(sample(seq)))
