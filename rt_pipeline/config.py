@@ -264,6 +264,15 @@ class ObserverOptions:
 
 
 @dataclass(frozen=True, kw_only=True)
+class FaultsConfig:
+    """Faults injected on a schedule (``rt_pipeline.nodes.fault_injection``; ``rtp soak`` writes one). Each entry
+    is "kind start_s end_s" in experiment time, entries separated by ";"; kinds: velocity_dropout, frame_drop,
+    black_frame, resolution, marker_out_of_view."""
+
+    schedule: str = _f("", doc='e.g. "black_frame 4.0 4.3; velocity_dropout 6 6.5"')
+
+
+@dataclass(frozen=True, kw_only=True)
 class ExperimentConfig:
     source: str
     experiment: ExperimentInfo
@@ -278,6 +287,7 @@ class ExperimentConfig:
     devices: DevicesConfig
     link: LinkConfig
     realtime: RealtimeConfig
+    faults: FaultsConfig = dataclasses.field(default_factory=FaultsConfig)
     thesis: ThesisPreset | None = None
 
     def to_dict(self) -> dict[str, Any]:
@@ -302,6 +312,7 @@ SECTIONS: dict[str, type] = {
     "devices": DevicesConfig,
     "link": LinkConfig,
     "realtime": RealtimeConfig,
+    "faults": FaultsConfig,
 }
 OPTIONAL_SECTIONS = {"thesis"}
 
@@ -483,10 +494,34 @@ def _listify(value: Any) -> Any:
     return [_listify(v) for v in value] if isinstance(value, list | tuple) else value
 
 
+FAULT_KINDS = ("velocity_dropout", "frame_drop", "black_frame", "resolution", "marker_out_of_view")
+
+
+def parse_fault_schedule(text: str) -> list[tuple[str, float, float]]:
+    """ "kind start end; ..." -> [(kind, start_s, end_s)]; ValueError naming the bad entry."""
+    out = []
+    for entry in filter(None, (e.strip() for e in text.split(";"))):
+        parts = entry.split()
+        if len(parts) != 3 or parts[0] not in FAULT_KINDS:
+            raise ValueError(f"entry {entry!r}: expected 'kind start_s end_s' with kind one of {FAULT_KINDS}")
+        try:
+            start, end = float(parts[1]), float(parts[2])
+        except ValueError:
+            raise ValueError(f"entry {entry!r}: start and end must be numbers (s)") from None
+        if not (math.isfinite(start) and math.isfinite(end) and end > start):
+            raise ValueError(f"entry {entry!r}: the end must be after the start")
+        out.append((parts[0], start, end))
+    return out
+
+
 def _cross_check(cfg: ExperimentConfig, origin: dict[str, str]) -> None:
     def fail(key: str, message: str) -> None:
         raise ConfigError(origin.get(key, cfg.source), key, message)
 
+    try:
+        parse_fault_schedule(cfg.faults.schedule)
+    except ValueError as exc:
+        fail("faults.schedule", str(exc))
     b = cfg.bounds
     for key, (lo, hi) in (("bounds.x1", b.x1), ("bounds.x2", b.x2), ("bounds.depth_m", b.depth_m)):
         if not lo < hi:

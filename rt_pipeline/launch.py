@@ -86,11 +86,17 @@ def run_lockstep(cfg: ExperimentConfig, matrices: ObserverMatrices, seed: int = 
         bus.log = log
     clock = SimClock(EPOCH_NS - 3_000_000_000)  # before any robot's pre-roll
     link = MemorySerialLink(clock, baudrate=cfg.link.baudrate if cfg.link.paced else None)
-    config = cfg.to_dict()
-    if faults:
-        from rt_pipeline.nodes.fault_injection import scene_windows
+    if faults:  # the plan goes into the config, where the camera finds its scene faults as in real time
+        import dataclasses
 
-        config["faults"] = scene_windows(tuple(faults))
+        from rt_pipeline.nodes.fault_injection import schedule_text
+
+        cfg = dataclasses.replace(cfg, faults=dataclasses.replace(cfg.faults, schedule=schedule_text(tuple(faults))))
+    else:
+        from rt_pipeline.nodes.fault_injection import plan_from_config
+
+        faults = plan_from_config(cfg)
+    config = cfg.to_dict()
     components = []
     for device in DEVICE_ORDER:
         module = device_module(cfg, device)

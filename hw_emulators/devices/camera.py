@@ -121,6 +121,16 @@ class UnitNoise:
                 self._cv.notify_all()
 
 
+def _out_of_view_windows(schedule: str) -> list[tuple[float, float]]:
+    """The "marker_out_of_view start end" entries of the config's faults.schedule (validated by the loader)."""
+    out = []
+    for entry in schedule.split(";"):
+        parts = entry.split()
+        if len(parts) == 3 and parts[0] == "marker_out_of_view":
+            out.append((float(parts[1]), float(parts[2])))
+    return out
+
+
 def sensor_model(cam: Mapping, seed: int = 0) -> SensorModel:
     """The sensor model of the config's camera section."""
     return SensorModel(exposure_s=float(cam["exposure_s"]), full_well_e=float(cam["full_well_e"]),
@@ -159,8 +169,7 @@ class CameraDevice:
             base, start = layout.two_link_base, layout.target_start
             self.arm_params = two_link.TwoLinkParameters(
                 base_position_m=base, base_yaw_rad=math.atan2(start[1] - base[1], start[0] - base[0]))
-        self._out_of_view = [(float(f["start_s"]), float(f["end_s"])) for f in config.get("faults", ())
-                             if f.get("kind") == "marker_out_of_view"]
+        self._out_of_view = _out_of_view_windows(config.get("faults", {}).get("schedule", ""))
         self.camera_truth = bus.subscribe_fifo(keys.key("puma", "truth"), 4096)
         self.target_truth = bus.subscribe_fifo(keys.key("two_link", "truth"), 4096)
         self.frame_pub = bus.publisher(keys.CAMERA_FRAME)

@@ -10,6 +10,7 @@ scene without the marker in that window (the lockstep runner hands the plan to i
 
 from __future__ import annotations
 
+import time
 from collections import Counter
 from dataclasses import dataclass
 
@@ -91,9 +92,18 @@ class FaultyFrames:
         return out
 
     def wait(self, timeout_s: float) -> bool:
-        return self.inner.wait(timeout_s) if hasattr(self.inner, "wait") else False
+        if hasattr(self.inner, "wait"):
+            return self.inner.wait(timeout_s)
+        time.sleep(timeout_s)
+        return False
 
 
-def scene_windows(plan: tuple[Fault, ...]) -> list[dict]:
-    """The plan's scene faults as plain dicts for a device's config ("faults")."""
-    return [{"kind": f.kind, "start_s": f.start_s, "end_s": f.end_s} for f in plan if f.kind in SCENE_KINDS]
+def schedule_text(plan: tuple[Fault, ...]) -> str:
+    """The plan as a ``faults.schedule`` string of the config."""
+    return "; ".join(f"{f.kind} {f.start_s!r} {f.end_s!r}" for f in plan)
+
+
+def plan_from_config(cfg) -> tuple[Fault, ...]:
+    from rt_pipeline.config import parse_fault_schedule
+
+    return tuple(Fault(*entry) for entry in parse_fault_schedule(cfg.faults.schedule))

@@ -337,6 +337,7 @@ def main(argv: list[str] | None = None) -> int:
     on ``rtp/workstation/health``, starts on the launcher's command and processes frames until the run ends.
     """
     import argparse
+    import dataclasses
     import json
     import signal
     import sys
@@ -363,13 +364,21 @@ def main(argv: list[str] | None = None) -> int:
     reader = SerialReader(args.serial, baudrate=cfg.link.baudrate,
                           max_abs=(cfg.link.max_speed_mps, cfg.link.max_rate_radps)).start()
     try:
-        ws = Workstation(cfg, matrices, bus, frame_input(cfg, bus), ReaderVelocities(reader))
+        frames, velocities = frame_input(cfg, bus), ReaderVelocities(reader)
+        from rt_pipeline.nodes.fault_injection import FaultyFrames, FaultyVelocities, plan_from_config
+
+        plan = plan_from_config(cfg)
+        if plan:  # a fault schedule (rtp soak): its epoch is the run's t0, set at the start
+            frames, velocities = FaultyFrames(frames, plan, 0), FaultyVelocities(velocities, plan, 0)
+        ws = Workstation(cfg, matrices, bus, frames, velocities)
         health = bus.publisher(keys.health("workstation"))
         control = bus.subscribe_fifo("rtp/launcher/control", 64)
         t0 = wait_for_start(health, control, lambda: stop["flag"])
         seq = 1
         if t0 is None:
             return 0
+        if plan:
+            frames.epoch_ns = velocities.epoch_ns = t0
         end = t0 + ws.end_time_ns
         next_health = time.monotonic_ns()
         while not stop["flag"] and time.monotonic_ns() < end:
@@ -395,7 +404,12 @@ def main(argv: list[str] | None = None) -> int:
                                           "crc_errors": reader.decoder.crc_errors,
                                           "sequence_gaps": reader.decoder.sequence_gaps,
                                           "serial_us": ws.counters.serial_us, "track_us": ws.counters.track_us,
-                                          "observer_us": ws.counters.observer_us}}), file=sys.stderr)
+                                          "observer_us": ws.counters.observer_us,
+                                          "counters": dataclasses.asdict(ws.counters) | {
+                                              "decoder": reader.decoder.counters(),
+                                              "injected": {**getattr(frames, "injected", {}),
+                                                           **getattr(velocities, "injected", {})}}}}),
+              file=sys.stderr)
         return 0
     finally:
         reader.stop()
