@@ -325,6 +325,27 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_soak(args: argparse.Namespace) -> int:
+    from rt_pipeline.launch import LaunchError
+    from rt_pipeline.soak import run_soak
+
+    cfg = _load_with_overrides(args)
+    out_dir = Path(args.out)
+    print(f"{cfg.experiment.id}: soak for {args.duration:g} s with seeded faults (seed {args.seed})", flush=True)
+    try:
+        report = run_soak(cfg, args.duration, out_dir, seed=args.seed, status=not args.quiet)
+    except LaunchError as exc:
+        print(f"rtp soak: {exc}", file=sys.stderr)
+        return 1
+    for name, check in report["checks"].items():
+        detail = {k: v for k, v in check.items() if k != "ok"}
+        print(f"{'ok  ' if check['ok'] else 'FAIL'} {name}: {json.dumps(_jsonable(detail))[:300]}")
+    if args.json:
+        _write_json(args.json, report)
+        print(f"json: {args.json}")
+    return 0 if report["ok"] else 1
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     return _finish_report(Path(args.log), Path(args.out) if args.out else Path(args.log).parent, args.json)
 
@@ -431,6 +452,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="PATH", help="PNG of the latency distributions (default: in --out)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("soak", help="the real-time pipeline under seeded random faults; checks the books")
+    p.add_argument("config", nargs="?", default=None, help="experiment config (default: exp2_set1)")
+    p.add_argument("--duration", type=_positive_float, default=60.0, help="seconds (default 60)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", metavar="DIR", default="out/soak")
+    p.add_argument("--json", metavar="PATH")
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.set_defaults(func=cmd_soak)
 
     p = sub.add_parser("report", help="the report of a recorded run")
     p.add_argument("log", help="an MCAP recording of `rtp run`")

@@ -422,6 +422,7 @@ def run_realtime(cfg: ExperimentConfig, config_arg, gains, seed: int = 0, record
     if failure is not None:
         raise failure
     return {"recording": str(recording), "loops": loops, "counters": counters, "faults": faults,
+            "recorded_counts": dict(recorder.counts),
             "process_stats": _process_stats(run_dir)}
 
 

@@ -102,12 +102,12 @@ class Recorder:
         try:
             msg = decode(data)
         except WireError:
-            self.bad += 1
+            self._add_other(key, data, log_time_ns)
             return
         if isinstance(msg, FrameHeader):
             pixels = data[FrameHeader.SIZE:]
             if len(pixels) != msg.stride * msg.height:
-                self.bad += 1
+                self._add_other(key, data, log_time_ns)
                 return
             record = {"timestamp": {"sec": msg.sample_time_ns // 1_000_000_000,
                                     "nsec": msg.sample_time_ns % 1_000_000_000},
@@ -125,6 +125,24 @@ class Recorder:
             channel = self._channel(key, f"rtp.{cls.__name__}", _schema_for(cls))
         self._writer.add_message(channel, log_time=int(log_time_ns), data=orjson.dumps(record),
                                  publish_time=int(msg.sample_time_ns), sequence=self._seq[key])
+        self._seq[key] += 1
+        self.counts[key] += 1
+
+    def _add_other(self, key: str, data: bytes, log_time_ns: int) -> None:
+        """A payload that is not one of our wire messages: a JSON object (the launcher's commands) is stored as
+        it is; anything else as base64 ("rtp.Raw") and counted in ``bad``. Nothing taken is left out."""
+        try:
+            record = json.loads(data)
+            if not isinstance(record, dict):
+                raise ValueError
+            channel = self._channel(key, "rtp.Json", {"type": "object", "title": "rtp.Json"})
+        except (ValueError, UnicodeDecodeError):
+            self.bad += 1
+            record = {"type": "raw", "data": base64.b64encode(data).decode()}
+            channel = self._channel(key, "rtp.Raw", {"type": "object", "title": "rtp.Raw", "properties": {
+                "data": {"type": "string", "contentEncoding": "base64"}}})
+        self._writer.add_message(channel, log_time=int(log_time_ns), data=orjson.dumps(record),
+                                 publish_time=int(log_time_ns), sequence=self._seq[key])
         self._seq[key] += 1
         self.counts[key] += 1
 

@@ -13,7 +13,9 @@ The node has no math of its own; it wires sources to ``rt_pipeline.core``. ``ste
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,6 +28,9 @@ from rt_pipeline.core.velocity_buffer import VelocityBuffer
 from rt_pipeline.experiment import make_observer
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import CameraVelocity, Estimate, FrameHeader, WireError, decode
+
+#: per-frame samples kept for statistics (30 Hz: 55 minutes)
+STAT_SAMPLES = 100_000
 
 
 @dataclass
@@ -187,9 +192,14 @@ class WorkstationCounters:
     held_frames: int = 0  # frames whose estimate was held (on_stale_velocity = "hold")
     restarts: int = 0  # restarts from the held depth after a hold or a long measurement gap
     observer_errors: int = 0
-    track_us: list[float] = field(default_factory=list)
-    observer_us: list[float] = field(default_factory=list)
-    serial_us: list[float] = field(default_factory=list)  # velocity sample time -> decoded here
+    # the newest STAT_SAMPLES per-frame timings (bounded: a long run's memory stays flat)
+    track_us: deque = field(default_factory=lambda: deque(maxlen=STAT_SAMPLES))
+    observer_us: deque = field(default_factory=lambda: deque(maxlen=STAT_SAMPLES))
+    serial_us: deque = field(default_factory=lambda: deque(maxlen=STAT_SAMPLES))  # sample time -> decoded here
+
+    def books(self) -> dict[str, int]:
+        """The counts (no samples)."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if isinstance(v, int)}
 
 
 def tracker_config(cfg: ExperimentConfig) -> TrackerConfig:
@@ -224,7 +234,8 @@ class Workstation:
         self._restart = False
         self._stale = False
         self.counters = WorkstationCounters()
-        self.results: list[tuple[int, tuple, tuple, tuple, int, int]] = []  # (t, pixel, x_hat, position, q, st)
+        # (t, pixel, x_hat, position, quality, status) of the newest frames (all of a run of an hour or less)
+        self.results: deque[tuple[int, tuple, tuple, tuple, int, int]] = deque(maxlen=STAT_SAMPLES)
 
     def step(self, t_ns: int) -> None:
         for sample, received in self.velocities.poll():
@@ -337,7 +348,6 @@ def main(argv: list[str] | None = None) -> int:
     on ``rtp/workstation/health``, starts on the launcher's command and processes frames until the run ends.
     """
     import argparse
-    import dataclasses
     import json
     import signal
     import sys
@@ -403,9 +413,10 @@ def main(argv: list[str] | None = None) -> int:
                                           "velocities": ws.counters.velocities,
                                           "crc_errors": reader.decoder.crc_errors,
                                           "sequence_gaps": reader.decoder.sequence_gaps,
-                                          "serial_us": ws.counters.serial_us, "track_us": ws.counters.track_us,
-                                          "observer_us": ws.counters.observer_us,
-                                          "counters": dataclasses.asdict(ws.counters) | {
+                                          "serial_us": list(ws.counters.serial_us),
+                                          "track_us": list(ws.counters.track_us),
+                                          "observer_us": list(ws.counters.observer_us),
+                                          "counters": ws.counters.books() | {
                                               "decoder": reader.decoder.counters(),
                                               "injected": {**getattr(frames, "injected", {}),
                                                            **getattr(velocities, "injected", {})}}}}),

@@ -30,6 +30,7 @@ def _messages(n: int) -> list[tuple[str, bytes, int]]:
             header = FrameHeader(k, t, 16, 12, 16, FrameHeader.GREY8, 5_000_000)
             out.append(("rtp/camera/frame", header.encode() + img.tobytes(), t))
     out.append(("rtp/puma/state", b"\x01\x02 not a message", 2_000_000_000))
+    out.append(("rtp/launcher/control", b'{"command": "stop"}', 2_000_000_001))
     return out
 
 
@@ -47,7 +48,9 @@ def test_writer_process_writes_what_the_in_process_writer_writes(tmp_path):
     assert a.complete and b.complete
     assert a.topics == b.topics and a.log_times == b.log_times
     assert b.run == {"seed": 4} and b.config == {"experiment": {"id": "x"}}
-    assert len(b.topics["rtp/puma/state"]) == 700
+    assert len(b.topics["rtp/puma/state"]) == 701  # the undecodable one is kept too, as base64
+    assert b.topics["rtp/puma/state"][-1]["type"] == "raw"
+    assert b.topics["rtp/launcher/control"] == [{"command": "stop"}]
     frames = list(b.frames())
     assert len(frames) == 22 and frames[0][1].shape == (12, 16)
 
