@@ -383,6 +383,21 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         if g not in ("design", "thesis"):
             raise UserError(f"--gains: {g!r} is not allowed (allowed: design, thesis)")
     out = Path(args.out)
+    if args.estimators:
+        from rt_pipeline.estimators import KINDS, compare
+
+        kinds = tuple(k for k in args.estimators.split(",") if k)
+        for k in kinds:
+            if k not in KINDS:
+                raise UserError(f"--estimators: {k!r} is not known (known: {', '.join(KINDS)})")
+        if args.mode != "lockstep":
+            raise UserError("--estimators compares on lockstep recordings: use --mode lockstep")
+        text = compare(sets or list_experiments(), args.seeds, kinds, out, args.duration, progress=not args.quiet)
+        summary = out / "estimators.md"
+        summary.write_text(text + "\n")
+        print(text)
+        print(f"summary: {summary}")
+        return 0
     text = reproduce(sets, args.seeds, gains, out, args.mode, args.duration, progress=not args.quiet,
                      keep_recordings=args.keep_recordings)
     summary = out / "summary.md"
@@ -483,6 +498,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=_positive_float, default=None, help="seconds per run (default: the set's)")
     p.add_argument("--out", metavar="DIR", default="out/reproduce")
     p.add_argument("--keep-recordings", action="store_true", help="keep every run's MCAP (about 80 MB each)")
+    p.add_argument("--estimators", default=None,
+                   help="compare estimators on identical recordings: comma-separated from thesis, lmi, "
+                        "noise_aware, scheduled, ekf")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_reproduce)
 

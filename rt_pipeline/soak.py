@@ -62,6 +62,7 @@ def soak_config(cfg: ExperimentConfig, duration_s: float, seed: int) -> Experime
     cm = cfg.camera_motion
     swing = dataclasses.replace(
         cm, linear_mps=(0.0, 0.0, 0.0), angular_radps=(0.0, 0.0, 0.0), period_s=12.0,
+        figure_linear_range_mps=(), figure_angular_range_radps=(),  # no longer the thesis figure's motion
         linear_amplitude_mps=tuple(abs(n) + a for n, a in zip(cm.linear_mps, cm.linear_amplitude_mps, strict=True)),
         angular_amplitude_radps=tuple(abs(n) + a for n, a in zip(cm.angular_radps, cm.angular_amplitude_radps,
                                                                   strict=True)))

@@ -12,6 +12,7 @@ pixels. Frames are rendered with the TRUE intrinsics (camera.K_c_true) and the r
 
 from __future__ import annotations
 
+import atexit
 import bisect
 import math
 import threading
@@ -88,6 +89,8 @@ class UnitNoise:
         self._request: int | None = None  # seq the worker is asked to draw
         self._ready: int | None = None  # seq whose field is in _buffers[seq % 2]
         self._worker: threading.Thread | None = None
+        self._closed = False
+        atexit.register(self.close)  # a worker inside cv2 at interpreter exit would abort the process
 
     def get(self, seq: int) -> np.ndarray:
         seq = int(seq)
@@ -109,11 +112,21 @@ class UnitNoise:
         while self._request is not None and self._ready != self._request:
             self._cv.wait()
 
+    def close(self) -> None:
+        """Stop the worker (waits for a draw under way)."""
+        with self._cv:
+            self._closed = True
+            self._cv.notify_all()
+        if self._worker is not None:
+            self._worker.join(timeout=2.0)
+
     def _run(self) -> None:
         while True:
             with self._cv:
-                while self._request is None or self._request == self._ready:
+                while not self._closed and (self._request is None or self._request == self._ready):
                     self._cv.wait()
+                if self._closed:
+                    return
                 seq = self._request
             unit_noise(self._buffers[seq % 2], self.seed, seq)
             with self._cv:

@@ -418,7 +418,7 @@ class SceneRenderer:
         self._acc = np.zeros((self._canvas_h, self._canvas_w), np.float32)
         self._tmp = np.zeros((self._canvas_h, self._canvas_w), np.uint8)
         self._noise = np.zeros((self.height, self.width), np.float32)
-        self.unit_noise = _SyncNoise((self.height, self.width), sensor.seed)  # any object with get(seq)
+        self.unit_noise = _SyncNoise((self.height, self.width), self.sensor.seed)  # any object with get(seq)
         self._ref_px = np.array([[0, 0], [self.width - 1, 0], [0, self.height - 1], [self.width - 1, self.height - 1],
                                  [self.width / 2, self.height / 2]], dtype=float)
         self._ref_rays = np.column_stack([self._ref_px, np.ones(5)]) @ np.linalg.inv(self.K).T

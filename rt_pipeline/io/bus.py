@@ -6,6 +6,11 @@ machine's external interface and listens on every interface; this project never 
 an ephemeral loopback port and connects to one hub endpoint; gossip then meshes the peers directly. For runs
 across machines, give ``listen``/``connect`` endpoints on the machines' addresses or a router (``mode`` "client").
 
+``BusConfig(zenoh_config_file=...)`` loads a zenoh JSON5 config file (user/password authentication and access
+control, ``rt_pipeline.io.security`` and configs/security/) and fills in our loopback settings for every key the
+file leaves unset. ``BusConfig.warnings()`` checks the effective config (listening on all interfaces, multicast
+scouting on) and ``Bus`` prints those warnings on stderr when it joins the bus, so every ``rtp`` process says so.
+
 Quality of service per stream comes from ``rt_pipeline.wire.qos`` (shared with the emulators). Subscribers
 are handlers only: a latest-value ring channel for state and frames, a FIFO for events; nothing runs inside
 zenoh's threads.
@@ -14,8 +19,13 @@ zenoh's threads.
 from __future__ import annotations
 
 import contextlib
+import ipaddress
+import json
+import re
+import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import zenoh
 
@@ -24,7 +34,13 @@ from rt_pipeline.wire.qos import session_settings, stream_qos
 
 @dataclass(frozen=True)
 class BusConfig:
-    """How a process joins the bus. Defaults keep every packet on 127.0.0.1."""
+    """How a process joins the bus. Defaults keep every packet on 127.0.0.1.
+
+    ``zenoh_config_file``: a zenoh JSON5 (or JSON/YAML) config file. Its settings come first; each of ours
+    (mode, listen and connect endpoints, multicast scouting, shared memory) is applied unless the file sets that
+    key, and ``extra`` is applied last. A relative ``transport/auth/usrpwd/dictionary_file`` in it is taken
+    relative to the file's folder.
+    """
 
     mode: str = "peer"
     listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
@@ -32,6 +48,7 @@ class BusConfig:
     multicast_scouting: bool = False
     shared_memory: bool = True
     extra: tuple[tuple[str, str], ...] = field(default=())  # (key, json5 value) pairs, e.g. access control
+    zenoh_config_file: str | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
@@ -39,24 +56,89 @@ class BusConfig:
         for endpoint in (*self.listen, *self.connect):
             if not isinstance(endpoint, str) or "/" not in endpoint:
                 raise ValueError(f"a zenoh endpoint looks like tcp/127.0.0.1:7447, got {endpoint!r}")
+        if self.zenoh_config_file is not None:
+            object.__setattr__(self, "zenoh_config_file", str(self.zenoh_config_file))
+            if not Path(self.zenoh_config_file).is_file():
+                from rt_pipeline.config import ConfigError
+
+                raise ConfigError(self.zenoh_config_file, "", "zenoh config file not found")
 
     def zenoh_config(self) -> zenoh.Config:
-        config = zenoh.Config()
         settings = session_settings(self.mode, self.listen, self.connect, self.multicast_scouting, self.shared_memory)
-        for key, value in (*settings, *self.extra):
+        if self.zenoh_config_file is None:
+            config = zenoh.Config()
+            for key, value in settings:
+                config.insert_json5(key, value)
+        else:
+            config = _load_zenoh_file(Path(self.zenoh_config_file))
+            stock = zenoh.Config()
+            for key, value in settings:
+                if config.get_json(key) == stock.get_json(key):  # the file leaves it at zenoh's default
+                    config.insert_json5(key, value)
+        for key, value in self.extra:
             config.insert_json5(key, value)
         return config
 
     def warnings(self) -> list[str]:
         """Config checks a user should hear about (listening on all interfaces, multicast scouting)."""
-        out = []
-        for endpoint in self.listen:
-            host = endpoint.split("/", 1)[1].rsplit(":", 1)[0]
-            if host in ("0.0.0.0", "[::]", "::"):
-                out.append(f"zenoh listens on all interfaces ({endpoint}): anyone on the network can connect")
-        if self.multicast_scouting:
-            out.append("zenoh multicast scouting is on: scouting packets go out on the external interface")
-        return out
+        return zenoh_config_warnings(self.zenoh_config())
+
+
+# zenoh's own defaults where a config leaves a key unset (DEFAULT_CONFIG.json5 of zenoh 1.x)
+_ZENOH_DEFAULT_LISTEN = {"router": ["tcp/[::]:7447"], "peer": ["tcp/[::]:0"], "client": []}
+_NETWORK_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+
+
+def listens_on_all_interfaces(endpoint: str) -> bool:
+    """``tcp/0.0.0.0:7447``, ``tcp/[::]:7447``, ``tcp/:7447`` (also udp, tls, quic, ws; ``#``/``?`` metadata
+    ignored): a listener every machine on the network can reach."""
+    protocol, _, address = endpoint.partition("/")
+    if protocol not in _NETWORK_PROTOCOLS:
+        return False
+    address = re.split(r"[?#]", address, maxsplit=1)[0]
+    host = address.rsplit(":", 1)[0] if ":" in address else address
+    host = host.strip("[]")
+    if not host:
+        return True
+    try:
+        return ipaddress.ip_address(host).is_unspecified
+    except ValueError:  # a host name
+        return False
+
+
+def zenoh_config_warnings(config: zenoh.Config) -> list[str]:
+    """Warnings about an effective zenoh config: listeners on all interfaces, multicast scouting on."""
+    mode = json.loads(config.get_json("mode")) or "peer"
+    listen = json.loads(config.get_json("listen/endpoints"))
+    if isinstance(listen, dict):  # per-mode endpoints
+        listen = listen.get(mode, _ZENOH_DEFAULT_LISTEN[mode])
+    out = [f"zenoh listens on all interfaces ({endpoint}): anyone on the network can connect"
+           for endpoint in listen if listens_on_all_interfaces(endpoint)]
+    multicast = json.loads(config.get_json("scouting/multicast/enabled"))
+    if isinstance(multicast, dict):  # per-mode value
+        multicast = multicast.get(mode)
+    if multicast is None or multicast:  # unset means zenoh's default: on
+        out.append("zenoh multicast scouting is on: scouting packets go out on the external interface")
+    return out
+
+
+def _load_zenoh_file(path: Path) -> zenoh.Config:
+    """A zenoh config file, with problems raised as one-line ``ConfigError``s naming the file (and key)."""
+    from rt_pipeline.config import ConfigError
+
+    try:
+        config = zenoh.Config.from_file(str(path))
+    except Exception as exc:  # zenoh.ZError; the message names the line and what is wrong
+        message = re.sub(r" at /\S+\.rs:\d+\.?", "", str(exc)).strip()
+        raise ConfigError(path, "", f"not a valid zenoh config: {message}") from None
+    key = "transport/auth/usrpwd/dictionary_file"
+    dictionary = json.loads(config.get_json(key))
+    if dictionary is not None:
+        resolved = (path.parent / dictionary).resolve()
+        if not resolved.is_file():
+            raise ConfigError(path, key, f"user-password dictionary not found: {resolved}")
+        config.insert_json5(key, json.dumps(str(resolved)))
+    return config
 
 
 class Bus:
@@ -64,7 +146,10 @@ class Bus:
 
     def __init__(self, config: BusConfig | None = None) -> None:
         self.config = config or BusConfig()
-        self.session = zenoh.open(self.config.zenoh_config())
+        zenoh_config = self.config.zenoh_config()
+        for warning in zenoh_config_warnings(zenoh_config):
+            print(f"warning: {warning}", file=sys.stderr, flush=True)
+        self.session = zenoh.open(zenoh_config)
         self._declared: list = []
 
     def publisher(self, key_expr: str) -> zenoh.Publisher:

@@ -57,3 +57,20 @@ def test_two_processes_exchange_state_at_1khz_for_10s_with_none_lost() -> None:
     assert seqs == list(range(count))
     latencies.sort()
     assert latencies[len(latencies) // 2] < 10_000_000  # generous; `benchmarks/` measures the real figure
+
+
+def test_warnings_catch_every_all_interfaces_form_and_multicast() -> None:
+    import zenoh
+
+    from rt_pipeline.io.bus import listens_on_all_interfaces, zenoh_config_warnings
+
+    for endpoint in ("tcp/0.0.0.0:7447", "tcp/[::]:7447", "tcp/:7447", "udp/0.0.0.0:7447", "tls/[::]:7447",
+                     "tcp/[::]:0#iface=eth0", "quic/0.0.0.0:7447?x=y"):
+        assert listens_on_all_interfaces(endpoint), endpoint
+        assert BusConfig(listen=(endpoint,)).warnings(), endpoint
+    for endpoint in ("tcp/127.0.0.1:7447", "tcp/[::1]:7447", "tcp/localhost:7447", "tcp/192.168.1.5:7447",
+                     "unixsock-stream//tmp/zenoh.sock"):
+        assert not listens_on_all_interfaces(endpoint), endpoint
+    both = BusConfig(listen=("tcp/127.0.0.1:0", "tcp/:7447"), multicast_scouting=True).warnings()
+    assert len(both) == 2 and "tcp/:7447" in both[0] and "multicast" in both[1]
+    assert len(zenoh_config_warnings(zenoh.Config())) == 2  # zenoh's own default: every interface, multicast on

@@ -1,0 +1,280 @@
+"""The estimators the workstation can run, and running each of them on the measurements of one recording.
+
+Kinds (``observer.estimator`` in a config, or ``rtp reproduce --estimators``):
+
+* ``thesis``: the UIO with the set's printed K and Y;
+* ``lmi``: the UIO with gains from Eq. 3-23 (``rt_pipeline.core.lmi_design``, A nominal);
+* ``noise_aware``: the UIO with gains that minimise the H-infinity gain from pixel noise to the error for a
+  certified decay rate (``rt_pipeline.core.noise_aware``), the rate being 0.9 of what the ``lmi`` gains certify
+  for the real error dynamics at the set's nominal motion;
+* ``scheduled``: the UIO with gains scheduled on the measured velocities over the set's motion box, one common
+  Lyapunov matrix for every vertex (``rt_pipeline.core.scheduling``; quadratic stability under any variation of
+  the velocities inside the box);
+* ``ekf``: an extended Kalman filter on the same state (``rt_pipeline.core.ekf``) whose noise comes from the
+  sensor model: pixel noise ``camera.pixel_noise_px``, velocity noise ``VELOCITY_NOISE`` (the encoder-derived
+  velocities' measured error, issue 6), and for a moving target a random-walk target velocity along the
+  directions D admits (it is not told that the target moves, nor how).
+
+Every estimator has the UIO's interface: ``reset(t, y, x3_hat)``, ``update(t, y, velocity) -> status``,
+``x_hat``, ``position``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rt_pipeline.config import ExperimentConfig
+
+KINDS = ("thesis", "lmi", "noise_aware", "scheduled", "ekf")
+#: the error of the velocities sent over serial (encoder differences through the Jacobian), m/s and rad/s RMS
+VELOCITY_NOISE = (0.004, 0.004)
+
+
+class EstimatorUnavailableError(Exception):
+    """The estimator cannot be built for this set (e.g. its motion box has no common Lyapunov matrix)."""
+
+
+def make_estimator(cfg: ExperimentConfig, kind: str):
+    """An estimator of the given kind for the config (see the module docstring)."""
+    from rt_pipeline.experiment import make_gains, make_observer
+
+    if kind == "thesis":
+        return make_observer(cfg, make_gains(cfg, gains="thesis", find_max_beta=False).matrices)
+    if kind == "lmi":
+        return make_observer(cfg, make_gains(cfg, gains="design", find_max_beta=False).matrices)
+    if kind == "noise_aware":
+        return make_observer(cfg, _noise_aware_matrices(cfg))
+    if kind == "scheduled":
+        return _scheduled(cfg)
+    if kind == "ekf":
+        return _ekf(cfg)
+    raise ValueError(f"unknown estimator {kind!r}; one of {KINDS}")
+
+
+def _point(cfg: ExperimentConfig):
+    from rt_pipeline.core.noise_aware import OperatingPoint
+
+    X0, Y0 = cfg.scene.target_start_in_camera_m
+    return OperatingPoint.from_position((X0, Y0, cfg.scene.camera_height_m), cfg.camera_motion.linear_mps,
+                                        cfg.camera_motion.angular_radps)
+
+
+def _noise_aware_matrices(cfg: ExperimentConfig):
+    from rt_pipeline.core.noise_aware import (
+        NoiseAwareOptions,
+        NoiseModel,
+        design_noise_aware,
+        max_certified_error_rate,
+    )
+    from rt_pipeline.experiment import make_gains
+
+    point, beta = _point(cfg), float(cfg.observer.beta)
+    lmi = make_gains(cfg, find_max_beta=False).matrices
+    alpha = 0.9 * max_certified_error_rate(lmi.K, lmi.Y, cfg.observer.D, point, beta)
+    noise = NoiseModel(cfg.camera.pixel_noise_px, cfg.camera.K_c, 1.0 / cfg.camera.frame_rate_hz)
+    design = design_noise_aware(cfg.observer.D, point, NoiseAwareOptions(decay_rate=alpha, beta=beta, noise=noise))
+    if not design.feasible:
+        raise EstimatorUnavailableError(f"noise-aware design: {design.reason}")
+    return design.matrices
+
+
+def _scheduled(cfg: ExperimentConfig):
+    from rt_pipeline.core.scheduling import (
+        PolytopeInfeasibleError,
+        PolytopeOptions,
+        ScheduledGains,
+        ScheduledObserver,
+        VelocityBox,
+        design_polytopic,
+    )
+
+    cm = cfg.camera_motion
+    box = VelocityBox.around(cm.linear_mps, cm.angular_radps, cm.linear_amplitude_mps, cm.angular_amplitude_radps)
+    try:
+        design = design_polytopic(box, cfg.observer.D, PolytopeOptions(beta=float(cfg.observer.beta),
+                                                                       uub=cfg.observer.uub))
+    except PolytopeInfeasibleError as exc:
+        raise EstimatorUnavailableError(f"scheduled: no common Lyapunov matrix: {exc}") from None
+    limits = cfg.bounds.x3 if cfg.observer.clamp_depth else None
+    return ScheduledObserver(ScheduledGains(design), substep_s=cfg.observer.substep_s,
+                             hold=cfg.observer.measurement_hold, x3_limits=limits)
+
+
+def _ekf(cfg: ExperimentConfig):
+    from rt_pipeline.core.ekf import EKFOptions, ExtendedKalmanFilter, target_axes_from_D
+
+    moving = cfg.experiment.object == "moving"
+    extra = {}
+    if moving:  # the target's speed bound over a few seconds sets the random walk's intensity
+        v_max = max(cfg.bounds.object_speed_max_mps, 0.05)
+        q, sigma0 = target_axes_from_D(cfg.observer.D, (v_max / 3.0) ** 2, v_max)
+        extra = {"target_model": "random_walk", "q_target": q, "initial_target_velocity_sigma_mps": sigma0}
+    options = EKFOptions(pixel_noise_px=cfg.camera.pixel_noise_px, K_c=cfg.camera.K_c,
+                         velocity_noise_mps=VELOCITY_NOISE[0], angular_velocity_noise_radps=VELOCITY_NOISE[1],
+                         initial_x3_sigma=0.5, x3_limits=cfg.bounds.x3 if cfg.observer.clamp_depth else None,
+                         **extra)
+    return ExtendedKalmanFilter(options, 1.0 / cfg.camera.frame_rate_hz)
+
+
+# -- on a recording --------------------------------------------------------------------------------------------
+@dataclass
+class EstimatorRun:
+    kind: str
+    t_s: np.ndarray  # frame times from the first tracked frame
+    position: np.ndarray  # (n, 3), NaN before the first tracked frame
+    update_us: float  # median compute time per frame
+    note: str = ""
+
+
+def run_on_recording(rec, cfg: ExperimentConfig, kind: str) -> EstimatorRun:
+    """The estimator on the recording's own measurements: the tracked pixel of each frame (the tracker is
+    deterministic, so these are exactly what the workstation measured), normalised through the configured Kc,
+    and the velocity samples the workstation had received by then (``Estimate.velocities_used``)."""
+    import time
+
+    from rt_pipeline.core.tracker import MarkerTracker
+    from rt_pipeline.core.velocity_buffer import VelocityBuffer
+    from rt_pipeline.nodes.workstation import tracker_config
+    from rt_pipeline.wire.messages import Estimate
+
+    estimator = make_estimator(cfg, kind)
+    tracker = MarkerTracker(tracker_config(cfg), np.array(cfg.camera.K_c))
+    velocities = rec.topics.get("rtp/workstation/velocity", [])
+    buffer = VelocityBuffer()
+    fed = 0
+    t_first = None
+    last_ns = 0
+    out, times, costs = [], [], []
+    gap_ns = cfg.observer.max_measurement_gap_s * 1e9
+    for e in rec.topics.get("rtp/observer/estimate", []):
+        while fed < min(e.get("velocities_used", 0), len(velocities)):
+            v = velocities[fed]
+            buffer.add(v["sample_time_ns"], (*v["v_c"], *v["omega"]))
+            fed += 1
+        t_ns = e["sample_time_ns"]
+        if not e["flags"] & Estimate.FLAG_NO_MEASUREMENT:
+            y = tracker.normalise(*e["pixel"])
+            start = time.perf_counter_ns()
+            if t_first is None:
+                t_first = t_ns
+                estimator.reset(0.0, y, 1.0 / cfg.observer.initial_depth_m)
+            elif t_ns - last_ns > gap_ns:
+                estimator.reset((t_ns - t_first) / 1e9, y, estimator.x_hat[2])
+            else:
+                estimator.update((t_ns - t_first) / 1e9, y, buffer.callable_s(t_first))
+            costs.append((time.perf_counter_ns() - start) / 1e3)
+            last_ns = t_ns
+        times.append(t_ns)
+        out.append(estimator.position if t_first is not None else (np.nan,) * 3)
+    t0 = t_first if t_first is not None else 0
+    return EstimatorRun(kind, (np.array(times, dtype=float) - t0) / 1e9, np.array(out, dtype=float),
+                        float(np.median(costs)) if costs else float("nan"))
+
+
+# -- the study: every estimator on the same recordings --------------------------------------------------------
+#: the judged seeds start here; nothing was tuned on emulated runs (the designs use the model and the sensor
+#: model only), and any future tuning must use seeds below this
+JUDGED_SEED0 = 100
+
+
+def compare(sets: list[str], seeds: int, kinds: tuple[str, ...], out_dir, duration_s: float | None = None,
+            progress: bool = True) -> str:
+    """Lockstep runs of each set (designed gains in the loop, every stream recorded), then each estimator on
+    each recording's measurements; a markdown table per set and axis beside the thesis, and a figure per set."""
+    import dataclasses
+    from pathlib import Path
+
+    from rt_pipeline.analysis import analyse
+    from rt_pipeline.config import load_config
+    from rt_pipeline.io.recorder import read_recording
+    from rt_pipeline.launch import run_lockstep
+    from rt_pipeline.reproduce import _Progress, _with_duration
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows: dict[tuple[str, str], list[dict]] = {}
+    curves: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
+    notes: dict[tuple[str, str], str] = {}
+    with _Progress(progress, len(sets) * seeds) as bar:
+        for name in sets:
+            cfg = _with_duration(load_config(name), duration_s)
+            from rt_pipeline.experiment import make_gains
+
+            gains = make_gains(cfg, find_max_beta=False)
+            for k in range(seeds):
+                seed = JUDGED_SEED0 + k
+                bar.describe(f"{name} seed {seed}")
+                path = out_dir / f"{name}_seed{seed}.mcap"
+                run_lockstep(cfg, gains.matrices, seed=seed, recording=path, gains=gains.source)
+                rec = read_recording(path)
+                base = analyse(rec)
+                for kind in kinds:
+                    try:
+                        run = run_on_recording(rec, cfg, kind)
+                    except EstimatorUnavailableError as exc:
+                        notes[(name, kind)] = str(exc)
+                        continue
+                    a = dataclasses.replace(base, estimate=run.position,
+                                            valid=np.all(np.isfinite(run.position), axis=1))
+                    rows.setdefault((name, kind), []).append(
+                        {"rms": a.rms_m, "t5": a.time_to(0.05), "t2": a.time_to(0.02), "us": run.update_us})
+                    if k == 0:
+                        curves.setdefault(name, {})[kind] = (a.t_s, np.linalg.norm(a.error, axis=1))
+                path.unlink()
+                bar.advance()
+    figures = {name: _figure(name, c, out_dir / f"{name}_estimators.png") for name, c in curves.items()}
+    return _markdown(sets, kinds, seeds, rows, notes, figures)
+
+
+def _figure(name: str, curves: dict, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for kind, (t, e) in curves.items():
+        ax.semilogy(t, e, label=kind, lw=1.2)
+    for level in (0.05, 0.02):
+        ax.axhline(level, color="grey", lw=0.6, ls="--")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("|estimate - truth| (m)")
+    ax.set_title(f"{name}: estimation error, seed {JUDGED_SEED0}")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _markdown(sets, kinds, seeds, rows, notes, figures) -> str:
+    from rt_pipeline.config import load_config
+
+    lines = [f"# Estimators on identical recordings ({seeds} judged seeds from {JUDGED_SEED0}, lockstep)", "",
+             "RMS over t >= settle (mm, mean +- spread over seeds); times to 5 cm and 2 cm (s, mean; nan: not "
+             "reached); median compute per frame (us).", ""]
+    for name in sets:
+        thesis = load_config(name).thesis
+        lines += [f"## {name}", "", "| estimator | x | y | z | to 5 cm | to 2 cm | us/frame |",
+                  "|---|---|---|---|---|---|---|"]
+        if thesis is not None:
+            t = [f"{1000 * v:.1f}" for v in thesis.rms_m]
+            lines.append(f"| thesis (Tables 5-3/5-4) | {t[0]} | {t[1]} | {t[2]} | ~2 | | |")
+        for kind in kinds:
+            rs = rows.get((name, kind))
+            if not rs:
+                lines.append(f"| {kind} | {notes.get((name, kind), 'not run')} | | | | | |")
+                continue
+            rms = np.array([r["rms"] for r in rs], dtype=float) * 1000
+            cells = [f"{np.nanmean(rms[:, i]):.1f} +- {np.nanstd(rms[:, i]):.1f}" for i in range(3)]
+            t5 = np.nanmean([r["t5"] for r in rs]) if any(np.isfinite(r["t5"]) for r in rs) else float("nan")
+            t2 = np.nanmean([r["t2"] for r in rs]) if any(np.isfinite(r["t2"]) for r in rs) else float("nan")
+            us = np.nanmedian([r["us"] for r in rs])
+            lines.append(f"| {kind} | {cells[0]} | {cells[1]} | {cells[2]} | {t5:.2f} | {t2:.2f} | {us:.0f} |")
+        if name in figures:
+            lines += ["", f"![{name}]({figures[name].name})"]
+        lines.append("")
+    return "\n".join(lines)

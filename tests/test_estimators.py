@@ -1,0 +1,34 @@
+"""`rtp reproduce --estimators`: every estimator on the same recording; the EKF and the UIO variants are built
+from the config alone, and an estimator that cannot be built for a set says why in the table."""
+
+from __future__ import annotations
+
+import pytest
+
+from rt_pipeline.cli import main
+from rt_pipeline.config import load_config
+from rt_pipeline.estimators import EstimatorUnavailableError, make_estimator
+
+
+@pytest.mark.parametrize("kind", ["thesis", "lmi", "noise_aware", "ekf"])
+def test_every_estimator_has_the_observer_interface(kind):
+    est = make_estimator(load_config("exp1_set1"), kind)
+    est.reset(0.0, (0.01, 0.02), 1.0 / 1.4)
+    assert est.update(1.0 / 30.0, (0.0101, 0.0205), (0.0, 0.05, 0.0, 0.0, 0.0, -0.07)) >= 0
+    assert len(est.position) == 3 and len(est.x_hat) == 3
+
+
+def test_a_set_without_a_common_lyapunov_matrix_is_reported():
+    with pytest.raises(EstimatorUnavailableError, match="common Lyapunov"):
+        make_estimator(load_config("exp1_set4"), "scheduled")
+
+
+def test_reproduce_estimators_writes_a_table_and_a_figure(tmp_path):
+    code = main(["reproduce", "--estimators", "lmi,scheduled,ekf", "--sets", "exp1_set1", "--seeds", "1",
+                 "--duration", "4", "--out", str(tmp_path), "--quiet"])
+    assert code == 0
+    text = (tmp_path / "estimators.md").read_text()
+    for kind in ("lmi", "scheduled", "ekf", "thesis (Tables 5-3/5-4)"):
+        assert f"| {kind} |" in text
+    assert (tmp_path / "exp1_set1_estimators.png").stat().st_size > 10_000
+    assert not list(tmp_path.glob("*.mcap"))  # recordings are not kept
