@@ -126,7 +126,14 @@ def run_lockstep(cfg: ExperimentConfig, matrices: ObserverMatrices, seed: int = 
     clock.sleep_until(EPOCH_NS + min(c.start_time_ns for c in components[:len(DEVICE_ORDER)]))
     runtime = LockstepRuntime([_GatedComponent(c, EPOCH_NS, devices_end_ns if i < len(DEVICE_ORDER) else None)
                                for i, c in enumerate(components)], clock)
-    runtime.run(EPOCH_NS + end_ns)
+    import cv2
+
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # one thread runs everything here; OpenCV's pool only competes with the recorder
+    try:
+        runtime.run(EPOCH_NS + end_ns)
+    finally:
+        cv2.setNumThreads(threads)
     sent = []
     while (s := velocity_sent.try_recv()) is not None:
         sent.append(s.payload.to_bytes())

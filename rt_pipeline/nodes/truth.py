@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from rt_pipeline.wire import keys
-from rt_pipeline.wire.messages import RobotState, WireError, decode
+from rt_pipeline.wire.messages import VERSION, RobotState
 
 
 def quaternion_matrix(q: np.ndarray) -> np.ndarray:
@@ -26,45 +26,83 @@ def quaternion_matrix(q: np.ndarray) -> np.ndarray:
 
 
 class TruthLog:
-    """Collects the two state streams; ``relative(t_ns)`` gives the target in the camera frame at those times."""
+    """Collects the two state streams; ``relative(t_ns)`` gives the target in the camera frame at those times.
+
+    The 1 kHz messages are kept as bytes while the run goes on and decoded all at once, with numpy, when the
+    truth is asked for (a few ms for a whole run instead of a Python decode per message)."""
 
     name = "truth"
 
-    def __init__(self, bus, period_ns: int = 1_000_000) -> None:
-        self.period_ns = period_ns
+    def __init__(self, bus, period_ns: int = 10_000_000) -> None:
+        self.period_ns = period_ns  # the queues hold 65 s of a 1 kHz stream: draining every 10 ms is plenty
         self.start_time_ns = -10**12
         self.end_time_ns = 10**12
         self._camera = bus.subscribe_fifo(keys.PUMA_STATE, 1 << 16)
         self._target = bus.subscribe_fifo(keys.TWO_LINK_STATE, 1 << 16)
-        self.camera: list[tuple[int, tuple, tuple]] = []
-        self.target: list[tuple[int, tuple]] = []
+        self._raw: tuple[list[bytes], list[bytes]] = ([], [])
+        self._decoded: tuple[int, int] = (-1, -1)
+        self._camera_rows = (np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4)))
+        self._target_rows = (np.zeros(0), np.zeros((0, 3)))
         self.bad = 0
 
     def step(self, t_ns: int = 0) -> None:
-        for sub, sink in ((self._camera, self.camera), (self._target, self.target)):
+        for sub, sink in zip((self._camera, self._target), self._raw, strict=True):
             while (sample := sub.try_recv()) is not None:
-                try:
-                    msg = decode(sample.payload.to_bytes())
-                except WireError:
-                    self.bad += 1
-                    continue
-                if isinstance(msg, RobotState):
-                    if sink is self.camera:
-                        sink.append((msg.sample_time_ns, msg.position, msg.orientation))
-                    else:
-                        sink.append((msg.sample_time_ns, msg.position))
+                sink.append(sample.payload.to_bytes())
+
+    @property
+    def camera(self) -> list[tuple[int, tuple, tuple]]:
+        t, p, q = self._rows()[0]
+        return [(int(a), tuple(b), tuple(c)) for a, b, c in zip(t, p, q, strict=True)]
+
+    @property
+    def target(self) -> list[tuple[int, tuple]]:
+        t, p = self._rows()[1][:2]
+        return [(int(a), tuple(b)) for a, b in zip(t, p, strict=True)]
+
+    def _rows(self):
+        self.step()
+        sizes = (len(self._raw[0]), len(self._raw[1]))
+        if sizes != self._decoded:
+            self.bad = 0
+            self._camera_rows = self._decode(self._raw[0])
+            self._target_rows = self._decode(self._raw[1])[:2]
+            self._decoded = sizes
+        return self._camera_rows, self._target_rows
+
+    def _decode(self, raw: list[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t_ns, position (n, 3), orientation (n, 4)) of the RobotState messages in ``raw``, by time."""
+        ts, ps, qs = [], [], []
+        for size in sorted({len(b) for b in raw}):
+            group = [b for b in raw if len(b) == size]
+            a = np.frombuffer(b"".join(group), np.uint8).reshape(-1, size)
+            doubles = (size - 15) // 8  # header (14), joint count n (1), then 2 n + 7 doubles
+            if size < 15 + 56 or (size - 15) % 8:
+                self.bad += len(a)
+                continue
+            good = (a[:, 0] == RobotState.TYPE) & (a[:, 1] == VERSION) & (2 * a[:, 14].astype(int) + 7 == doubles)
+            self.bad += int(np.count_nonzero(~good))
+            a = a[good]
+            if not len(a):
+                continue
+            joints = int(a[0, 14])
+            values = np.ascontiguousarray(a[:, 15:]).view("<f8")
+            ts.append(np.ascontiguousarray(a[:, 6:14]).view("<i8")[:, 0])
+            ps.append(values[:, 2 * joints:2 * joints + 3])
+            qs.append(values[:, 2 * joints + 3:2 * joints + 7])
+        if not ts:
+            return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4))
+        t, p, q = np.concatenate(ts), np.concatenate(ps), np.concatenate(qs)
+        order = np.argsort(t, kind="stable")
+        return t[order], p[order], q[order]
 
     def relative(self, t_ns: np.ndarray) -> np.ndarray:
         """(n, 3) target positions in the camera frame at the given times (linear interpolation)."""
-        self.step()
-        if not self.camera or not self.target:
+        (tc, pc, qc), (tt, pt) = self._rows()
+        if not tc.size or not tt.size:
             return np.full((len(t_ns), 3), np.nan)
         t_ns = np.asarray(t_ns, dtype=float)
-        tc = np.array([c[0] for c in self.camera], dtype=float)
-        pc = np.array([c[1] for c in self.camera])
-        qc = np.array([c[2] for c in self.camera])
-        tt = np.array([c[0] for c in self.target], dtype=float)
-        pt = np.array([c[1] for c in self.target])
+        tc, tt = tc.astype(float), tt.astype(float)
         cam = np.column_stack([np.interp(t_ns, tc, pc[:, i]) for i in range(3)])
         quat = np.column_stack([np.interp(t_ns, tc, qc[:, i]) for i in range(4)])
         obj = np.column_stack([np.interp(t_ns, tt, pt[:, i]) for i in range(3)])
