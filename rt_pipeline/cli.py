@@ -305,9 +305,18 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from rt_pipeline.bench import plot, print_table, run_bench
+    from rt_pipeline.config import load_config
     from rt_pipeline.launch import LaunchError
 
-    cfg = _load_with_overrides(args)
+    cfg = load_config(args.config)
+    if args.duration is not None and args.duration > cfg.experiment.duration_s:
+        from rt_pipeline.soak import long_run_config  # the set's motion would carry the target out of view
+
+        cfg = long_run_config(cfg, args.duration)
+        print(f"{cfg.experiment.id}: longer than the set ({args.duration:g} s): the camera's twist is swung about "
+              "zero so the target stays in view", flush=True)
+    elif args.duration is not None:
+        cfg = _load_with_overrides(args)
     out_dir = Path(args.out)
     print(f"{cfg.experiment.id}: real-time pipeline for {cfg.experiment.duration_s:g} s with side baselines",
           flush=True)

@@ -343,6 +343,8 @@ def run_realtime(cfg: ExperimentConfig, config_arg, gains, seed: int = 0, record
             extra = ["--serial", puma_end] if device == "puma" else []
             if device in ("puma", "two_link") and cfg.realtime.fifo_priority:
                 extra += ["--fifo", str(cfg.realtime.fifo_priority)]
+            if device == "camera" and cfg.realtime.camera_fifo_priority:
+                extra += ["--fifo", str(cfg.realtime.camera_fifo_priority)]
             processes.append(_spawn(device, [module, *common, "--seed", str(seed), *extra], run_dir))
         ws_args = ["rt_pipeline.nodes.workstation", *common, "--serial", workstation_end]
         if gains is not None:

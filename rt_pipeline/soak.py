@@ -54,11 +54,10 @@ def fault_schedule(duration_s: float, rng: np.random.Generator) -> str:
     return "; ".join(entries)
 
 
-def soak_config(cfg: ExperimentConfig, duration_s: float, seed: int) -> ExperimentConfig:
-    """The set's config for a long run: the camera's twist swung about zero (amplitude = the set's nominal,
-    period 12 s) so the camera and the target stay in each other's view however long the soak, the faults on."""
-    rng = np.random.default_rng(seed)
-    inject = f"seed={seed}&" + "&".join(f"{k}={v}" for k, v in SERIAL_RATES.items())
+def long_run_config(cfg: ExperimentConfig, duration_s: float) -> ExperimentConfig:
+    """The set's config for a run longer than the set: the camera's twist swung about zero (amplitude = the
+    set's nominal, period 12 s) so the camera and the target stay in each other's view however long the run,
+    with the set's own (thesis) K and Y, as a twist about zero has no nominal parallax to design gains for."""
     cm = cfg.camera_motion
     swing = dataclasses.replace(
         cm, linear_mps=(0.0, 0.0, 0.0), angular_radps=(0.0, 0.0, 0.0), period_s=12.0,
@@ -66,11 +65,18 @@ def soak_config(cfg: ExperimentConfig, duration_s: float, seed: int) -> Experime
         linear_amplitude_mps=tuple(abs(n) + a for n, a in zip(cm.linear_mps, cm.linear_amplitude_mps, strict=True)),
         angular_amplitude_radps=tuple(abs(n) + a for n, a in zip(cm.angular_radps, cm.angular_amplitude_radps,
                                                                   strict=True)))
-    # a twist about zero has no nominal parallax to design gains for: the set's own (thesis) K and Y instead
     observer = dataclasses.replace(cfg.observer, gains="thesis", a_matrix="thesis") if cfg.thesis else cfg.observer
+    return dataclasses.replace(cfg, experiment=dataclasses.replace(cfg.experiment, duration_s=duration_s),
+                               camera_motion=swing, observer=observer)
+
+
+def soak_config(cfg: ExperimentConfig, duration_s: float, seed: int) -> ExperimentConfig:
+    """``long_run_config`` with every fault on, from the seed."""
+    rng = np.random.default_rng(seed)
+    inject = f"seed={seed}&" + "&".join(f"{k}={v}" for k, v in SERIAL_RATES.items())
+    cfg = long_run_config(cfg, duration_s)
     return dataclasses.replace(
-        cfg, experiment=dataclasses.replace(cfg.experiment, duration_s=duration_s), camera_motion=swing,
-        observer=observer,
+        cfg,
         link=dataclasses.replace(cfg.link, inject=inject),
         faults=dataclasses.replace(cfg.faults, schedule=fault_schedule(duration_s, rng)),
         realtime=dataclasses.replace(cfg.realtime, on_process_fault="continue"))
