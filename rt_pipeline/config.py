@@ -198,6 +198,8 @@ class RealtimeConfig:
     camera_fifo_priority: int = _f(0, lo=0, hi=99, doc="SCHED_FIFO for the camera loop (0: off; 40 measured worse)")
     hang_timeout_s: float = _f(0.35, lo=0.05, hi=60.0,
                                doc="a running process whose health (10 Hz) is older than this is hung (SIGSTOP)")
+    peer_stale_s: float = _f(0.5, lo=0.05, hi=60.0,
+                             doc="a robot that hears no launcher heartbeat (10 Hz) this long stops its arm")
     on_process_fault: str = _f("stop", choices=("stop", "continue"),
                                doc="a process died or hung: stop the run (default) or go on without it")
 

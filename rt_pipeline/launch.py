@@ -393,6 +393,7 @@ def run_realtime(cfg: ExperimentConfig, config_arg, gains, seed: int = 0, record
                    if p.name != "workstation") and time.monotonic_ns() > t0 + round(cfg.experiment.duration_s * 1e9):
                 break
             if time.monotonic() >= next_status:
+                control.put(b'{"command": "heartbeat"}')  # the robots stop their arms if this goes silent
                 line.update((time.monotonic_ns() - t0) / 1e9, states, recorder.counts)
                 next_status = time.monotonic() + 0.1
             time.sleep(0.02)  # the hang watch's resolution: detection within hang_timeout_s + 20 ms

@@ -71,6 +71,8 @@ class PumaStation(StationBook):
         """
         start = time.perf_counter_ns()
         q_d, qd_d, _ = self.plan.sample(t)
+        if self._stop is not None:
+            q_d, qd_d = self._stop_setpoint(t)
         q_m = self.encoders.read(self.plant.q)
         qd_m = self.control_velocity.update(q_m)
         self.qd_sent = self.sent_velocity.update(q_m)
@@ -78,6 +80,11 @@ class PumaStation(StationBook):
         self._advance_plant(t, tau)
         self.q_measured, self.qd_measured = q_m, qd_m
         self._close_tick(q_d, q_m, start)
+
+    def begin_controlled_stop(self, t: float, deceleration: float = 0.5) -> None:
+        """Bring the arm to rest from where the plan has it at t (rad/s^2 per joint), then hold it."""
+        q_d, qd_d, _ = self.plan.sample(t)
+        self.begin_stop(t, q_d, qd_d, deceleration)
 
     def sent_twist(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """(v_c, omega) in the camera frame from the measured joints and the nominal tool: what goes on serial."""

@@ -23,6 +23,33 @@ class StationBook:
         self.max_update_ns = 0
         self._last_t: float | None = None
         self.held_steps = 0
+        self.stopping_since: float | None = None  # set by begin_stop: the arm is being brought to rest
+        self._stop: tuple[float, tuple[float, ...], tuple[float, ...], tuple[float, ...]] | None = None
+
+    def begin_stop(self, t: float, q_d: Sequence[float], qd_d: Sequence[float], deceleration: float) -> None:
+        """From time t on, follow a controlled stop instead of the trajectory: every joint's desired velocity
+        falls linearly from qd_d to zero at ``deceleration`` (rad/s^2), the desired position integrating it,
+        then holds (a constant-deceleration stop, as a drive's quick-stop ramp). Once only."""
+        if self._stop is not None:
+            return
+        if not deceleration > 0.0:
+            raise ValueError(f"deceleration must be > 0, got {deceleration}")
+        durations = tuple(abs(float(v)) / deceleration for v in qd_d)
+        self._stop = (float(t), tuple(float(v) for v in q_d), tuple(float(v) for v in qd_d), durations)
+        self.stopping_since = float(t)
+
+    def _stop_setpoint(self, t: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        t0, q0, v0, durations = self._stop  # type: ignore[misc]
+        tau = max(0.0, t - t0)
+        q, qd = [], []
+        for qi, vi, T in zip(q0, v0, durations, strict=True):
+            if T <= 0.0 or tau >= T:
+                q.append(qi + 0.5 * vi * T)
+                qd.append(0.0)
+            else:
+                q.append(qi + vi * (tau - 0.5 * tau * tau / T))
+                qd.append(vi * (1.0 - tau / T))
+        return tuple(q), tuple(qd)
 
     def _advance_plant(self, t: float, tau: Sequence[float]) -> None:
         """The plant is physics: it advances by the time that really passed since the last tick, one step per

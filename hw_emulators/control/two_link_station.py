@@ -46,11 +46,18 @@ class TwoLinkStation(StationBook):
     def update(self, t: float) -> None:
         start = time.perf_counter_ns()
         q_d, qd_d, _ = self.trajectory.sample(t)
+        if self._stop is not None:
+            q_d, qd_d = self._stop_setpoint(t)
         q_m = self.encoder.measure(self.plant.q)
         tau = self.controller.update(q_d, qd_d, q_m)
         self._advance_plant(t, tau)
         self.q_measured = q_m
         self._close_tick(q_d, q_m, start)
+
+    def begin_controlled_stop(self, t: float, deceleration: float = 0.5) -> None:
+        """Bring the arm to rest from where its trajectory has it at t (rad/s^2 per joint), then hold it."""
+        q_d, qd_d, _ = self.trajectory.sample(t)
+        self.begin_stop(t, q_d, qd_d, deceleration)
 
     def target_position(self) -> tuple[float, float, float]:
         """The marker's true world position (the plant's end effector)."""

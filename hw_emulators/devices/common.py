@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Protocol
 
 from rt_pipeline.rt.clock import RealClock
-from rt_pipeline.rt.handshake import CONTROL_KEY, READY, RUNNING, STOPPING, stop_requested, wait_for_start
+from rt_pipeline.rt.handshake import CONTROL_KEY, HELD, READY, RUNNING, STOPPING, poll_control, wait_for_start
 from rt_pipeline.rt.periodic import LoopOptions, PeriodicLoop, configure_current_thread, health_message
 from rt_pipeline.rt.stats import LoopStats
 from rt_pipeline.wire import keys
@@ -59,8 +59,11 @@ def read_config(path: str) -> dict:
 
 
 def run_realtime(component: DeviceComponent, session, fifo_priority: int | None = None,
-                 extra_step: Callable[[int], None] | None = None) -> int:
-    """Steps 2 and 3 of the module docstring; returns the process's exit status."""
+                 extra_step: Callable[[int], None] | None = None, peer_stale_s: float = 0.5) -> int:
+    """Steps 2 and 3 of the module docstring; returns the process's exit status.
+
+    The launcher sends a heartbeat at 10 Hz; a component with ``begin_controlled_stop(t_s)`` (the robots) that
+    hears nothing for ``peer_stale_s`` brings its arm to a controlled stop and reports ``HELD`` in its health."""
     clock = RealClock()
     health = session.publisher(keys.health(component.name))
     control = session.subscribe_fifo(CONTROL_KEY, 64)
@@ -83,16 +86,29 @@ def run_realtime(component: DeviceComponent, session, fifo_priority: int | None 
     health_every = max(1, 100_000_000 // component.period_ns)  # 10 Hz: the launcher's hang watch
     end_ns = t0_ns + component.end_time_ns
 
+    peer = {"last_ns": clock.now_ns(), "held": False}
+    stale_ns = round(peer_stale_s * 1e9)
+
     def step(deadline: int) -> None:
         nonlocal seq
         component.step(deadline - t0_ns)
         if extra_step is not None:
             extra_step(deadline - t0_ns)
         if loop.stats.ticks % health_every == 0:
-            health.put(health_message(loop.stats, seq, deadline, RUNNING).encode())
+            health.put(health_message(loop.stats, seq, deadline, HELD if peer["held"] else RUNNING).encode())
             seq += 1
-            if stop_requested(control):
+            stop_now, heard = poll_control(control)
+            if stop_now:
                 stop["flag"] = True
+            if heard:
+                peer["last_ns"] = deadline
+            elif deadline - peer["last_ns"] > stale_ns and not peer["held"] and \
+                    hasattr(component, "begin_controlled_stop"):
+                # the launcher (the run's supervisor) has gone silent: bring the arm to rest and hold it
+                peer["held"] = True
+                component.begin_controlled_stop(deadline - t0_ns)
+                print(f"{component.name}: no word from the launcher for {(deadline - peer['last_ns']) / 1e9:.2f} s: "
+                      "controlled stop, holding", file=sys.stderr, flush=True)
 
     loop.run(step, lambda: stop["flag"] or loop.next_deadline_ns > end_ns)
     health.put(health_message(loop.stats, seq, clock.now_ns(), STOPPING).encode())

@@ -90,6 +90,11 @@ class PumaDevice:
         self.velocity_seq = 0
         self.epoch_ns = 0  # the sender's clock at the experiment's t = 0 (set by the runtime)
 
+    def begin_controlled_stop(self, t_ns: int) -> None:
+        """The supervisor is gone: the arm decelerates to rest and holds (``StationBook.begin_stop``)."""
+        if self.station is not None:
+            self.station.begin_controlled_stop(t_ns / 1e9)
+
     def step(self, t_ns: int) -> None:
         """One tick at experiment time t_ns; messages carry the sender's clock, epoch_ns + t_ns."""
         station = self.station
@@ -131,7 +136,8 @@ def main(argv: list[str] | None = None) -> int:
                           paced=bool(config.get("link", {}).get("paced", True))).start()
     try:
         device = PumaDevice(config, session, sender)
-        return run_realtime(device, session, args.fifo)
+        return run_realtime(device, session, args.fifo,
+                            peer_stale_s=float(config.get("realtime", {}).get("peer_stale_s", 0.5)))
     finally:
         sender.stop()
         session.close()

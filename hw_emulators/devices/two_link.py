@@ -49,6 +49,11 @@ class TwoLinkDevice:
         self.seq = 0
         self.epoch_ns = 0  # the sender's clock at the experiment's t = 0 (set by the runtime)
 
+    def begin_controlled_stop(self, t_ns: int) -> None:
+        """The supervisor is gone: the arm decelerates to rest and holds (``StationBook.begin_stop``)."""
+        if self.station is not None:
+            self.station.begin_controlled_stop(t_ns / 1e9)
+
     def step(self, t_ns: int) -> None:
         stamp = self.epoch_ns + t_ns
         st = self.station
@@ -81,7 +86,8 @@ def main(argv: list[str] | None = None) -> int:
     config = read_config(args.config)
     session = DeviceSession(tuple(args.connect))
     try:
-        return run_realtime(TwoLinkDevice(config, session), session, args.fifo)
+        return run_realtime(TwoLinkDevice(config, session), session, args.fifo,
+                            peer_stale_s=float(config.get("realtime", {}).get("peer_stale_s", 0.5)))
     finally:
         session.close()
 

@@ -14,7 +14,9 @@ from collections.abc import Callable
 from rt_pipeline.wire.messages import Health
 
 CONTROL_KEY = "rtp/launcher/control"
-STARTING, READY, RUNNING, STOPPING, FAILED = 0, 1, 2, 3, 4
+STARTING, READY, RUNNING, STOPPING, FAILED, HELD = 0, 1, 2, 3, 4, 5
+#: the launcher's heartbeat on the control key while a run goes on (10 Hz)
+HEARTBEAT = {"command": "heartbeat"}
 
 
 def parse_command(payload: bytes) -> dict:
@@ -44,6 +46,16 @@ def wait_for_start(health_pub, control_sub, should_stop: Callable[[], bool] = la
             if command.get("command") == "stop":
                 return None
     return None
+
+
+def poll_control(control_sub) -> tuple[bool, bool]:
+    """(stop requested, heartbeat heard) from the commands waiting (consumes them)."""
+    stop = heard = False
+    while (sample := control_sub.try_recv()) is not None:
+        command = parse_command(sample.payload.to_bytes()).get("command")
+        stop = stop or command == "stop"
+        heard = heard or command in ("heartbeat", "start")
+    return stop, heard
 
 
 def stop_requested(control_sub) -> bool:
