@@ -32,3 +32,18 @@ def test_reproduce_estimators_writes_a_table_and_a_figure(tmp_path):
         assert f"| {kind} |" in text
     assert (tmp_path / "exp1_set1_estimators.png").stat().st_size > 10_000
     assert not list(tmp_path.glob("*.mcap"))  # recordings are not kept
+
+
+def test_the_workstation_runs_the_configured_estimator():
+    import dataclasses
+
+    from rt_pipeline.core.ekf import ExtendedKalmanFilter
+    from rt_pipeline.experiment import make_gains
+    from rt_pipeline.launch import run_lockstep
+
+    cfg = load_config("exp1_set1")
+    cfg = dataclasses.replace(cfg, experiment=dataclasses.replace(cfg.experiment, duration_s=3.0),
+                              observer=dataclasses.replace(cfg.observer, estimator="ekf"))
+    result = run_lockstep(cfg, make_gains(cfg, find_max_beta=False).matrices, seed=1)
+    assert isinstance(result.workstation.observer, ExtendedKalmanFilter)
+    assert result.workstation.counters.tracked == 91 and result.workstation.counters.observer_errors == 0

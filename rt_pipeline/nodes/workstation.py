@@ -222,7 +222,12 @@ class Workstation:
         self.end_time_ns = round((cfg.experiment.duration_s + 2.0) * 1e9)  # past the robots, to drain the link
         cam = cfg.camera
         self.tracker = MarkerTracker(tracker_config(cfg), np.array(cam.K_c))
-        self.observer = make_observer(cfg, matrices)
+        if cfg.observer.estimator == "uio":
+            self.observer = make_observer(cfg, matrices)
+        else:  # one config key away: observer.estimator
+            from rt_pipeline.estimators import make_estimator
+
+            self.observer = make_estimator(cfg, cfg.observer.estimator)
         self.velocity = VelocityBuffer()
         self.frames = frames
         self.velocities = velocities
