@@ -230,7 +230,8 @@ def _memory(samples: dict[str, list[tuple[float, float]]]) -> dict:
         slope = float(np.polyfit(t[half] - t[half][0], mb[half], 1)[0] * 60.0) if half.sum() >= 3 else 0.0
         flat = slope < MEMORY_GROWTH_MB_PER_MIN
         out["processes"][name] = {"start_mb": float(mb[0]), "end_mb": float(mb[-1]), "max_mb": float(mb.max()),
-                                  "second_half_slope_mb_per_min": slope, "flat": flat}
+                                  "second_half_slope_mb_per_min": slope, "flat": flat,
+                                  "every_5_s_mb": [round(float(v), 1) for v in mb[::25]]}
         out["ok"] = out["ok"] and flat
     return out
 

@@ -104,6 +104,7 @@ def test_a_dead_or_hung_process_is_detected_within_half_a_second_and_the_recordi
     faults = rec.run["faults"]
     assert [f["process"] for f in faults] == [device]
     delay_s = (faults[0]["detected_ns"] - injector.sent_ns) / 1e9
+    print(f"{device} {signal.Signals(sig).name}: detected after {delay_s * 1000:.0f} ms")
     assert 0.0 < delay_s < 0.5, delay_s
     # complete up to the fault: the device's stream has no gap in its sequence numbers
     seqs = [m["seq"] for m in rec.topics[_stream_key(device)]]
