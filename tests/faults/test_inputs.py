@@ -106,3 +106,14 @@ def test_unknown_fault_kinds_and_empty_windows_are_refused():
         Fault("gremlins", 0.0, 1.0)
     with pytest.raises(ValueError, match="not after start"):
         Fault("frame_drop", 2.0, 2.0)
+
+
+@pytest.mark.parametrize("schedule", ["gremlins 1 2", "black_frame 2", "frame_drop a b", "resolution 3 1"])
+def test_a_bad_fault_schedule_is_one_line_naming_the_key(tmp_path, schedule):
+    from rt_pipeline.config import ConfigError
+
+    path = tmp_path / "bad.toml"
+    path.write_text(f'base = "{(load_config("exp1_set1").source)}"\n[faults]\nschedule = "{schedule}"\n')
+    with pytest.raises(ConfigError) as err:
+        load_config(str(path))
+    assert "faults.schedule" in str(err.value) and "\n" not in str(err.value)
