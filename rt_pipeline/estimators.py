@@ -5,8 +5,9 @@ Kinds (``observer.estimator`` in a config, or ``rtp reproduce --estimators``):
 * ``thesis``: the UIO with the set's printed K and Y;
 * ``lmi``: the UIO with gains from Eq. 3-23 (``rt_pipeline.core.lmi_design``, A nominal);
 * ``noise_aware``: the UIO with gains that minimise the H-infinity gain from pixel noise to the error for a
-  certified decay rate (``rt_pipeline.core.noise_aware``), the rate being 0.9 of what the ``lmi`` gains certify
-  for the real error dynamics at the set's nominal motion;
+  certified decay rate (``rt_pipeline.core.noise_aware``): the fastest rate whose depth noise from the pixel
+  noise (the sensor model's, through a Lyapunov equation at the set's nominal motion) stays within
+  ``NOISE_BUDGET_M``: a choice made on the model, not on emulated runs;
 * ``scheduled``: the UIO with gains scheduled on the measured velocities over the set's motion box, one common
   Lyapunov matrix for every vertex (``rt_pipeline.core.scheduling``; quadratic stability under any variation of
   the velocities inside the box);
@@ -61,23 +62,26 @@ def _point(cfg: ExperimentConfig):
                                         cfg.camera_motion.angular_radps)
 
 
+#: the depth noise (m RMS, from the pixel noise alone, by the Lyapunov covariance) the noise-aware design may
+#: spend on speed: the fastest certified decay rate on ``NOISE_AWARE_RATES`` that stays within it is taken
+NOISE_BUDGET_M = 0.01
+NOISE_AWARE_RATES = (0.1, 0.2, 0.35, 0.5, 0.7, 1.0, 1.5, 2.0)
+
+
 def _noise_aware_matrices(cfg: ExperimentConfig):
-    from rt_pipeline.core.noise_aware import (
-        NoiseAwareOptions,
-        NoiseModel,
-        design_noise_aware,
-        max_certified_error_rate,
-    )
-    from rt_pipeline.experiment import make_gains
+    from rt_pipeline.core.noise_aware import NoiseAwareOptions, NoiseModel, pareto_front
 
     point, beta = _point(cfg), float(cfg.observer.beta)
-    lmi = make_gains(cfg, find_max_beta=False).matrices
-    alpha = 0.9 * max_certified_error_rate(lmi.K, lmi.Y, cfg.observer.D, point, beta)
     noise = NoiseModel(cfg.camera.pixel_noise_px, cfg.camera.K_c, 1.0 / cfg.camera.frame_rate_hz)
-    design = design_noise_aware(cfg.observer.D, point, NoiseAwareOptions(decay_rate=alpha, beta=beta, noise=noise))
-    if not design.feasible:
-        raise EstimatorUnavailableError(f"noise-aware design: {design.reason}")
-    return design.matrices
+    options = NoiseAwareOptions(decay_rate=NOISE_AWARE_RATES[0], beta=beta, noise=noise, search_points=7,
+                                refine_iterations=6)
+    front = pareto_front(cfg.observer.D, point, options, NOISE_AWARE_RATES)
+    within = [p for p in front.points if p.design.feasible and p.rms_position_m[2] <= NOISE_BUDGET_M]
+    if not within:
+        raise EstimatorUnavailableError(f"noise-aware design: no decay rate in {NOISE_AWARE_RATES} keeps the depth "
+                                        f"noise within {NOISE_BUDGET_M * 1000:g} mm at beta = {beta:g}")
+    best = max(within, key=lambda p: p.decay_rate)
+    return best.design.matrices
 
 
 def _scheduled(cfg: ExperimentConfig):
