@@ -286,7 +286,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         from rt_pipeline.launch import run_lockstep
 
         print(f"{cfg.experiment.id}: lockstep run ({cfg.experiment.duration_s:g} s on a simulated clock), "
-              f"gains: {gains.source}", flush=True)
+              f"estimator: {cfg.observer.estimator}, gains: {gains.source}", flush=True)
         run_lockstep(cfg, gains.matrices, seed=args.seed, recording=rec_path, gains=gains.source)
     else:
         from rt_pipeline.launch import LaunchError, run_realtime
@@ -367,7 +367,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         rec = read_recording(args.log)
     except OSError as exc:
         raise UserError(f"{args.log}: {exc.strerror}") from None
-    result = replay(rec, gains=args.gains, beta=args.beta)
+    result = replay(rec, gains=args.gains, beta=args.beta, estimator=args.estimator)
     same = result.identical_to_recorded
     print(f"{args.log}: replayed {len(result.estimates)} frames with gains {result.gains}; "
           + ("estimates identical to the recorded ones" if same else
@@ -447,6 +447,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gains", choices=("design", "thesis"), default=None)
     p.add_argument("--a", choices=("thesis", "nominal"), default=None)
     p.add_argument("--beta", type=_positive_float, default=None)
+    p.add_argument("--estimator", choices=("uio", "noise_aware", "scheduled", "ekf"), default=None,
+                   help="another estimator (default: the recorded one; with --gains or --beta: uio)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--noise-px", type=_nonnegative_float, default=None, help="pixel noise (default: config)")
     p.add_argument("--ideal", action="store_true", help="measure the exact state instead of noisy pixels")

@@ -63,25 +63,43 @@ def _point(cfg: ExperimentConfig):
 
 
 #: the depth noise (m RMS, from the pixel noise alone, by the Lyapunov covariance) the noise-aware design may
-#: spend on speed: the fastest certified decay rate on ``NOISE_AWARE_RATES`` that stays within it is taken
+#: spend on speed: it takes the fastest certified decay rate whose noise stays within this
 NOISE_BUDGET_M = 0.01
-NOISE_AWARE_RATES = (0.1, 0.2, 0.35, 0.5, 0.7, 1.0, 1.5, 2.0)
+_NOISE_AWARE_CACHE: dict = {}
 
 
 def _noise_aware_matrices(cfg: ExperimentConfig):
-    from rt_pipeline.core.noise_aware import NoiseAwareOptions, NoiseModel, pareto_front
+    """Gains for the fastest decay rate within ``NOISE_BUDGET_M``. The noise grows about linearly with the rate
+    (the Pareto front), so one design at 0.5 1/s gives the rate to try; it is then lowered by 15 % steps until
+    the design's own noise is within the budget (two or three designs, a few seconds; cached per config)."""
+    from rt_pipeline.core.noise_aware import NoiseAwareOptions, NoiseModel, design_noise_aware
 
+    key = (repr(cfg.observer), repr(cfg.camera), repr(cfg.scene), repr(cfg.camera_motion))
+    if key in _NOISE_AWARE_CACHE:
+        return _NOISE_AWARE_CACHE[key]
     point, beta = _point(cfg), float(cfg.observer.beta)
     noise = NoiseModel(cfg.camera.pixel_noise_px, cfg.camera.K_c, 1.0 / cfg.camera.frame_rate_hz)
-    options = NoiseAwareOptions(decay_rate=NOISE_AWARE_RATES[0], beta=beta, noise=noise, search_points=7,
-                                refine_iterations=6)
-    front = pareto_front(cfg.observer.D, point, options, NOISE_AWARE_RATES)
-    within = [p for p in front.points if p.design.feasible and p.rms_position_m[2] <= NOISE_BUDGET_M]
-    if not within:
-        raise EstimatorUnavailableError(f"noise-aware design: no decay rate in {NOISE_AWARE_RATES} keeps the depth "
-                                        f"noise within {NOISE_BUDGET_M * 1000:g} mm at beta = {beta:g}")
-    best = max(within, key=lambda p: p.decay_rate)
-    return best.design.matrices
+
+    def design(alpha: float):
+        options = NoiseAwareOptions(decay_rate=alpha, beta=beta, noise=noise, search_points=7, refine_iterations=6)
+        return design_noise_aware(cfg.observer.D, point, options)
+
+    probe = design(0.5)
+    if not probe.feasible:
+        raise EstimatorUnavailableError(f"noise-aware design at 0.5 1/s: {probe.reason}")
+    alpha = min(3.0, 0.5 * NOISE_BUDGET_M / max(probe.rms_position_m[2], 1e-9))
+    best = probe if probe.rms_position_m[2] <= NOISE_BUDGET_M else None
+    for _ in range(12):
+        trial = design(alpha)
+        if trial.feasible and trial.rms_position_m[2] <= NOISE_BUDGET_M:
+            best = trial if best is None or trial.certified_error_rate > best.certified_error_rate else best
+            break
+        alpha *= 0.85
+    if best is None:
+        raise EstimatorUnavailableError(f"noise-aware design: no decay rate keeps the depth noise within "
+                                        f"{NOISE_BUDGET_M * 1000:g} mm at beta = {beta:g}")
+    _NOISE_AWARE_CACHE[key] = best.matrices
+    return best.matrices
 
 
 def _scheduled(cfg: ExperimentConfig):

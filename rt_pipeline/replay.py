@@ -55,8 +55,17 @@ class ReplayResult:
             for (t1, p1), (t2, p2) in zip(self.estimates, self.recorded, strict=True))
 
 
-def replay(rec: Recording, gains: str = "recorded", beta: float | None = None) -> ReplayResult:
+def replay(rec: Recording, gains: str = "recorded", beta: float | None = None,
+           estimator: str | None = None) -> ReplayResult:
+    """The workstation again on the recording. Other gains (``gains``, ``beta``) mean the UIO with those gains
+    unless ``estimator`` names another; with nothing changed the recorded estimator runs."""
+    import dataclasses
+
     cfg = config_from_dict(rec.config, f"{rec.path} (rtp.config)")
+    if estimator is None and (gains != "recorded" or beta is not None):
+        estimator = "uio"
+    if estimator is not None:
+        cfg = dataclasses.replace(cfg, observer=dataclasses.replace(cfg.observer, estimator=estimator))
     source = rec.run.get("gains", "design") if gains == "recorded" else gains
     matrices = make_gains(cfg, gains=source, beta=beta, find_max_beta=False).matrices
     frames, velocities = _Queue(), _Queue()

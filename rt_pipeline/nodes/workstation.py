@@ -14,6 +14,7 @@ The node has no math of its own; it wires sources to ``rt_pipeline.core``. ``ste
 from __future__ import annotations
 
 import dataclasses
+import sys
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -222,12 +223,18 @@ class Workstation:
         self.end_time_ns = round((cfg.experiment.duration_s + 2.0) * 1e9)  # past the robots, to drain the link
         cam = cfg.camera
         self.tracker = MarkerTracker(tracker_config(cfg), np.array(cam.K_c))
-        if cfg.observer.estimator == "uio":
+        self.estimator = cfg.observer.estimator
+        if self.estimator == "uio":
             self.observer = make_observer(cfg, matrices)
         else:  # one config key away: observer.estimator
-            from rt_pipeline.estimators import make_estimator
+            from rt_pipeline.estimators import EstimatorUnavailableError, make_estimator
 
-            self.observer = make_estimator(cfg, cfg.observer.estimator)
+            try:
+                self.observer = make_estimator(cfg, self.estimator)
+            except EstimatorUnavailableError as exc:  # e.g. no design within the noise budget: say so, go on
+                print(f"workstation: {exc}; using the UIO with the {cfg.observer.gains} gains", file=sys.stderr)
+                self.estimator = "uio"
+                self.observer = make_observer(cfg, matrices)
         self.velocity = VelocityBuffer()
         self.frames = frames
         self.velocities = velocities
