@@ -16,6 +16,7 @@ stderr and exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -281,6 +282,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UserError(f"{cfg.experiment.id}: {exc}") from None
     out_dir = Path(args.out)
     rec_path = out_dir / f"{cfg.experiment.id}_{args.mode}_seed{args.seed}.mcap"
+    if args.mode == "lockstep" and cfg.observer.estimator != "uio":
+        from rt_pipeline.estimators import EstimatorUnavailableError, make_estimator
+
+        with contextlib.suppress(EstimatorUnavailableError):  # the workstation says so and falls back
+            make_estimator(cfg, cfg.observer.estimator)  # its design at start-up, as the LMI's above (cached)
     started = _time.perf_counter()
     if args.mode == "lockstep":
         from rt_pipeline.launch import run_lockstep
