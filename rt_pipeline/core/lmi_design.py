@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import itertools
 import time
+import warnings
 from dataclasses import dataclass, field, replace
 
 import cvxpy as cp
@@ -189,18 +190,30 @@ class _LmiProblem:
         self.problem = cp.Problem(cp.Minimize(0), constraints)
 
     def solve(self, solver: str) -> tuple[str, Array | None, Array | None, Array | None]:
-        try:
-            if solver == "SCS":
-                self.problem.solve(solver=solver, eps=1e-9, max_iters=200_000)
-            else:
-                self.problem.solve(solver=solver)
-        except cp.error.SolverError as exc:
-            return f"solver error: {exc}", None, None, None
-        status = self.problem.status
-        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or self.P.value is None:
-            return str(status), None, None, None
+        status, ok = solve_problem(self.problem, solver, self.P)
+        if not ok:
+            return status, None, None, None
         P = 0.5 * (self.P.value + self.P.value.T)
         return str(status), P, np.linalg.solve(P, self.PK.value), np.linalg.solve(P, self.PY.value)
+
+
+def solve_problem(problem: cp.Problem, solver: str, P: cp.Variable, scs_eps: float = 1e-9,
+                  scs_max_iters: int = 200_000) -> tuple[str, bool]:
+    """Solve an LMI feasibility problem with one solver: (status text, whether P has a usable value).
+
+    SCS gets a tight tolerance; cvxpy's "solution may be inaccurate" warning is silenced because every
+    solution is checked again in numpy by its caller."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            if solver == "SCS":
+                problem.solve(solver=solver, eps=scs_eps, max_iters=scs_max_iters)
+            else:
+                problem.solve(solver=solver)
+    except cp.error.SolverError as exc:
+        return f"solver error: {exc}", False
+    status = problem.status
+    return str(status), status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and P.value is not None
 
 
 def _problem_for(A: Array, C: Array, D: Array, options: DesignOptions, solver: str) -> _LmiProblem:

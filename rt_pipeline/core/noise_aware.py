@@ -70,7 +70,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rt_pipeline.core.ekf import THESIS_K_C, expm
-from rt_pipeline.core.lmi_design import SOLVERS
+from rt_pipeline.core.lmi_design import SOLVERS, solve_problem
 from rt_pipeline.core.perspective import f_jacobian
 from rt_pipeline.core.uio_matrices import (
     C_IMAGE,
@@ -767,18 +767,9 @@ class _InnerProblem:
             self.CeTCe.value = st.beta**2 * (Ce.T @ Ce)
 
     def solve(self, solver: str) -> tuple[str, dict | None]:
-        try:
-            with warnings.catch_warnings():  # "solution may be inaccurate": every solution is checked in numpy
-                warnings.simplefilter("ignore", UserWarning)
-                if solver == "SCS":
-                    self.problem.solve(solver=solver, eps=1e-8, max_iters=50_000)
-                else:
-                    self.problem.solve(solver=solver)
-        except cp.error.SolverError as exc:
-            return f"solver error: {exc}", None
-        status = self.problem.status
-        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or self.P.value is None:
-            return str(status), None
+        status, ok = solve_problem(self.problem, solver, self.P, scs_eps=1e-8, scs_max_iters=50_000)
+        if not ok:
+            return status, None
         P = 0.5 * (self.P.value + self.P.value.T)
         K = self.K.copy() if self.fixed_K else np.linalg.solve(P, self.PK.value)
         return str(status), {

@@ -43,7 +43,6 @@ from __future__ import annotations
 import itertools
 import math
 import time
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from enum import IntEnum
@@ -52,7 +51,14 @@ import cvxpy as cp
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rt_pipeline.core.lmi_design import SOLVERS, DesignOptions, lmi_block, lyapunov_q, max_feasible_beta
+from rt_pipeline.core.lmi_design import (
+    SOLVERS,
+    DesignOptions,
+    lmi_block,
+    lyapunov_q,
+    max_feasible_beta,
+    solve_problem,
+)
 from rt_pipeline.core.noise_aware import free_directions
 from rt_pipeline.core.perspective import f_jacobian
 from rt_pipeline.core.uio import UnknownInputObserver
@@ -303,18 +309,9 @@ class _PolytopeProblem:
         self.common = options.common_gain
 
     def solve(self, solver: str) -> tuple[str, Array | None, Array | None, list[Array] | None]:
-        try:
-            with warnings.catch_warnings():  # "solution may be inaccurate": every solution is checked in numpy
-                warnings.simplefilter("ignore", UserWarning)
-                if solver == "SCS":
-                    self.problem.solve(solver=solver, eps=1e-9, max_iters=200_000)
-                else:
-                    self.problem.solve(solver=solver)
-        except cp.error.SolverError as exc:
-            return f"solver error: {exc}", None, None, None
-        status = self.problem.status
-        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or self.P.value is None:
-            return str(status), None, None, None
+        status, ok = solve_problem(self.problem, solver, self.P)
+        if not ok:
+            return status, None, None, None
         P = 0.5 * (self.P.value + self.P.value.T)
         Y = np.linalg.solve(P, self.PY.value)
         Ks = [np.linalg.solve(P, pk.value) for pk in self.PK]
