@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rt_pipeline.core.uio import ObserverStatus, VelocityInput
+from rt_pipeline.core.uio import ObserverStatus, VelocityInput, refuse_update, velocity_function
 
 Array = NDArray[np.float64]
 
@@ -326,16 +326,13 @@ class ExtendedKalmanFilter:
     def update(self, t: float, y: Sequence[float], velocity: VelocityInput) -> ObserverStatus:
         """Predict from the previous measurement time to t, then update on y = [x1, x2] (normalised)."""
         start = time.perf_counter_ns()
-        if not self._initialised:
-            return ObserverStatus.NOT_INITIALISED
+        refused = refuse_update(self._initialised, self.t, t, y)
+        if refused is not None:
+            return refused
         t0 = self.t
         dt = t - t0
-        if not dt > 0.0:
-            return ObserverStatus.TIME_NOT_INCREASING
         y1, y2 = float(y[0]), float(y[1])
-        if not (math.isfinite(y1) and math.isfinite(y2)):
-            return ObserverStatus.NON_FINITE
-        velocity_at = velocity if callable(velocity) else (lambda _t, _u=velocity: _u)
+        velocity_at = velocity_function(velocity)
         n_sub = max(1, math.ceil(dt / self.options.substep_s - 1e-9))
         h = dt / n_sub
         s0 = self.s

@@ -33,6 +33,23 @@ class ObserverStatus(IntEnum):
     DEPTH_NOT_POSITIVE = -4
 
 
+def refuse_update(initialised: bool, t_prev: float, t: float, y: Sequence[float]) -> ObserverStatus | None:
+    """Why an estimator must not take measurement y at time t (None: it may): not started, time not
+    increasing, or a non-finite y. Shared by every estimator with this interface."""
+    if not initialised:
+        return ObserverStatus.NOT_INITIALISED
+    if not t - t_prev > 0.0:
+        return ObserverStatus.TIME_NOT_INCREASING
+    if not (math.isfinite(float(y[0])) and math.isfinite(float(y[1]))):
+        return ObserverStatus.NON_FINITE
+    return None
+
+
+def velocity_function(velocity: VelocityInput):
+    """The camera twist as a function of time: ``velocity`` itself, or a constant one."""
+    return velocity if callable(velocity) else (lambda _t, _u=velocity: _u)
+
+
 def _rows(m, shape: tuple[int, int]) -> tuple[tuple[float, ...], ...]:
     if m.shape != shape:
         raise ValueError(f"expected shape {shape}, got {m.shape}")
@@ -140,17 +157,14 @@ class UnknownInputObserver:
     def update(self, t: float, y: Sequence[float], velocity: VelocityInput) -> ObserverStatus:
         """Integrate from the previous measurement time to t, then take x_hat = z - E y at the new y."""
         start = time.perf_counter_ns()
-        if not self._initialised:
-            return ObserverStatus.NOT_INITIALISED
+        refused = refuse_update(self._initialised, self.t, t, y)
+        if refused is not None:
+            return refused
         t0 = self.t
         dt = t - t0
-        if not dt > 0.0:
-            return ObserverStatus.TIME_NOT_INCREASING
         y1b, y2b = float(y[0]), float(y[1])
-        if not (math.isfinite(y1b) and math.isfinite(y2b)):
-            return ObserverStatus.NON_FINITE
         y1a, y2a = self.y
-        velocity_at = velocity if callable(velocity) else (lambda _t, _u=velocity: _u)
+        velocity_at = velocity_function(velocity)
         n = max(1, math.ceil(dt / self.substep_s - 1e-9))
         h = dt / n
         saved_z = self.z
