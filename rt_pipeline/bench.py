@@ -180,6 +180,15 @@ while time.monotonic() < end:
 """
 
 
+def _finish(proc: subprocess.Popen, timeout_s: float) -> None:
+    """Let a side process end on its own within ``timeout_s``, else kill it (by its PID) and reap it."""
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        proc.wait(timeout=timeout_s)
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
 class _BarePty:
     """The serial baseline: a writer process on a raw pty's slave, a blocking read of the master here."""
 
@@ -211,11 +220,7 @@ class _BarePty:
                 buf = buf[self.size:]
 
     def close(self) -> None:
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            self.proc.wait(timeout=10)
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
+        _finish(self.proc, 10.0)
         os.close(self.slave)
         os.close(self.master)
 
@@ -236,11 +241,7 @@ class _SideSerial:
         self.samples: list[float] = []
 
     def close(self) -> None:
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            self.proc.wait(timeout=10)
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
+        _finish(self.proc, 10.0)
         time.sleep(0.1)
         self.samples = [(recv - s.sample_time_ns) / 1e3 for s, recv in self.reader.channel.drain()]
         self.reader.stop()
@@ -323,14 +324,8 @@ def run_bench(cfg: ExperimentConfig, config_arg, out_dir: Path, seed: int = 0, s
         result = run_realtime(cfg, config_arg, gains, seed=seed, recording=recording, status=status, on_bus=attach)
     finally:
         timer.cancel()
-        for name in ("publisher",):
-            proc = sides.get(name)
-            if proc is not None:
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    proc.wait(timeout=15)
-                if proc.poll() is None:
-                    proc.kill()
-                    proc.wait()
+        if "publisher" in sides:
+            _finish(sides["publisher"], 15.0)
         for name in ("pty", "serial", "zenoh", "probes"):
             if name in sides:
                 sides[name].close()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -198,9 +199,6 @@ class _FaultWatch:
     faults, each with the launcher's clock at detection."""
 
     def __init__(self, processes: list, hang_timeout_s: float) -> None:
-        import time
-
-        self._time = time
         self.processes = processes
         self.timeout_ns = round(hang_timeout_s * 1e9)
         self.last_ns: dict[str, int] = {}
@@ -210,20 +208,20 @@ class _FaultWatch:
         self.hung: set[str] = set()
 
     def watch_all(self) -> None:
-        now = self._time.monotonic_ns()
+        now = time.monotonic_ns()
         for p in self.processes:
             self.running.add(p.name)
             self.last_ns[p.name] = max(self.last_ns.get(p.name, now), now)
 
     def heard(self, name: str, state: int) -> None:
-        self.last_ns[name] = self._time.monotonic_ns()
+        self.last_ns[name] = time.monotonic_ns()
         if state >= 2:
             self.running.add(name)
         if state >= 3:
             self.finished.add(name)
 
     def check(self) -> list[dict]:
-        now = self._time.monotonic_ns()
+        now = time.monotonic_ns()
         out = []
         for p in self.processes:
             if p.name in self.faulted:
@@ -286,7 +284,6 @@ def run_realtime(cfg: ExperimentConfig, config_arg, gains, seed: int = 0, record
     workstation's counters and, per process, the statistics it printed when its loop ended."""
     import json
     import threading
-    import time
 
     from rt_pipeline.io.bus import Bus, BusConfig, free_tcp_port
     from rt_pipeline.io.serial_link import PtyPair

@@ -116,18 +116,18 @@ class _Driver(threading.Thread):
         self.pids: dict[str, int] = {}
 
     def run(self) -> None:
-        next_stall = time.monotonic() + 1e9
+        next_stall: float | None = None  # the first stall comes 3-6 s after the run has started
         while not self.stop.is_set():
             if len(self.pids) < len(MODULES):
                 self.pids = _pids(self.run_dir)
-            if self.t0_ns is not None and next_stall > 1e8 + time.monotonic():
+            if self.t0_ns is not None and next_stall is None:
                 next_stall = time.monotonic() + float(self.rng.uniform(3.0, 6.0))
             now = time.monotonic()
             for name, pid in [*self.pids.items(), ("launcher", os.getpid())]:
                 rss = _rss_mb(pid)
                 if rss is not None:
                     self.memory.setdefault(name, []).append((now, rss))
-            if now >= next_stall and self.t0_ns is not None:
+            if next_stall is not None and now >= next_stall:
                 elapsed = (time.monotonic_ns() - self.t0_ns) / 1e9
                 if elapsed < self.duration_s - 1.0:
                     self._stall(str(self.rng.choice(STALLED)), float(self.rng.uniform(0.1, 0.2)))

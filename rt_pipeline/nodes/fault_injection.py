@@ -10,6 +10,7 @@ scene without the marker in that window (the lockstep runner hands the plan to i
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -75,8 +76,6 @@ class FaultyFrames:
         self.injected: Counter[str] = Counter()
 
     def poll(self) -> list:
-        from rt_pipeline.nodes.workstation import FrameRecord
-
         out = []
         for record in self.inner.poll():
             kind = _active(self.plan, (record.header.sample_time_ns - self.epoch_ns) / 1e9, FRAME_KINDS)
@@ -88,7 +87,7 @@ class FaultyFrames:
                 continue
             # "resolution": the camera switched to a binned mode
             img = np.zeros_like(record.image) if kind == "black_frame" else np.ascontiguousarray(record.image[::2, ::2])
-            out.append(FrameRecord(record.header, img, record.receive_ns))
+            out.append(dataclasses.replace(record, image=img))
         return out
 
     def wait(self, timeout_s: float) -> bool:
