@@ -50,16 +50,6 @@ class TruthLog:
             while (sample := sub.try_recv()) is not None:
                 sink.append(sample.payload.to_bytes())
 
-    @property
-    def camera(self) -> list[tuple[int, tuple, tuple]]:
-        t, p, q = self._rows()[0]
-        return [(int(a), tuple(b), tuple(c)) for a, b, c in zip(t, p, q, strict=True)]
-
-    @property
-    def target(self) -> list[tuple[int, tuple]]:
-        t, p = self._rows()[1][:2]
-        return [(int(a), tuple(b)) for a, b in zip(t, p, strict=True)]
-
     def _rows(self):
         self.step()
         sizes = (len(self._raw[0]), len(self._raw[1]))
