@@ -251,6 +251,8 @@ def _load_with_overrides(args: argparse.Namespace):
     cfg = load_config(args.config)
     if getattr(args, "duration", None) is not None:
         cfg = dataclasses.replace(cfg, experiment=dataclasses.replace(cfg.experiment, duration_s=args.duration))
+    if getattr(args, "gains", None) is not None:  # gains asked for by name: the UIO with those gains
+        cfg = dataclasses.replace(cfg, observer=dataclasses.replace(cfg.observer, estimator="uio", gains=args.gains))
     return cfg
 
 

@@ -27,6 +27,8 @@ def run_one(cfg: ExperimentConfig, gains: str, seed: int, out_dir: Path, mode: s
             keep: bool = True) -> dict:
     from rt_pipeline.launch import run_lockstep, run_realtime
 
+    # Tables 5-3/5-4 compare gains: the UIO with the designed or the thesis's K and Y, whatever the default
+    cfg = dataclasses.replace(cfg, observer=dataclasses.replace(cfg.observer, estimator="uio", gains=gains))
     g = make_gains(cfg, gains=gains, find_max_beta=False)
     path = out_dir / f"{cfg.experiment.id}_{gains}_{mode}_seed{seed}.mcap"
     if mode == "lockstep":

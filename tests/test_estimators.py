@@ -47,3 +47,14 @@ def test_the_workstation_runs_the_configured_estimator():
     result = run_lockstep(cfg, make_gains(cfg, find_max_beta=False).matrices, seed=1)
     assert isinstance(result.workstation.observer, ExtendedKalmanFilter)
     assert result.workstation.counters.tracked == 91 and result.workstation.counters.observer_errors == 0
+
+
+def test_gains_asked_for_by_name_mean_the_uio_with_them():
+    import argparse
+
+    from rt_pipeline.cli import _load_with_overrides
+
+    cfg = _load_with_overrides(argparse.Namespace(config="exp1_set1", duration=None, gains="thesis"))
+    assert (cfg.observer.estimator, cfg.observer.gains) == ("uio", "thesis")
+    default = _load_with_overrides(argparse.Namespace(config="exp1_set1", duration=None, gains=None))
+    assert default.observer.estimator == "noise_aware"
