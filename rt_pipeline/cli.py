@@ -289,6 +289,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         with contextlib.suppress(EstimatorUnavailableError):  # the workstation says so and falls back
             make_estimator(cfg, cfg.observer.estimator)  # its design at start-up, as the LMI's above (cached)
+    if args.mode == "lockstep":
+        from rt_pipeline.launch import prepare_lockstep
+
+        prepare_lockstep(cfg)  # imports and compiled kernels are start-up too
     started = _time.perf_counter()
     if args.mode == "lockstep":
         from rt_pipeline.launch import run_lockstep

@@ -38,6 +38,15 @@ def device_module(cfg: ExperimentConfig, device: str):
         raise RuntimeError(f"{cfg.source}: devices.{device}: cannot import {name!r} ({exc})") from None
 
 
+def prepare_lockstep(cfg: ExperimentConfig) -> None:
+    """Process start-up for lockstep runs: import the device modules and let each warm up (``warm_up()``, e.g.
+    the PUMA's compiled kernels), so that a run's wall time is the run's."""
+    for device in DEVICE_ORDER:
+        module = device_module(cfg, device)
+        if module is not None and hasattr(module, "warm_up"):
+            module.warm_up()
+
+
 @dataclass
 class RunResult:
     """What a run leaves for the report: the workstation's per-frame results, truth, velocities, counters."""

@@ -143,29 +143,6 @@ def solve_pose(T_target: np.ndarray, q_guess: Sequence[float], tool: puma560.Too
                      f"(residual {np.linalg.norm(dp):.3g} m, {np.linalg.norm(dr):.3g} rad): is it within reach?")
 
 
-def _joint_rate(q: Sequence[float], u: Sequence[float], tool: puma560.ToolTransform) -> tuple[np.ndarray, float]:
-    """Eq. 4-6 for a camera-frame twist u: qd = J^-1 [R v_c - (R omega) x (P_tool - P_6); R omega].
-
-    Plain floats up to one 6x6 solve (planning makes some 20 000 of these calls); returns qd and
-    |det J| (the manipulability). Near a singularity the caller falls back to ``puma560.inverse_velocity``.
-    """
-    frames = puma560._frames_floats(q)
-    jac = puma560._jacobian_floats(frames)
-    r, pc = puma560._tool_pose_floats(frames[-1], tool)
-    p6 = frames[-1][1]
-    vx, vy, vz, wx, wy, wz = (float(c) for c in u)
-    v = (r[0] * vx + r[1] * vy + r[2] * vz, r[3] * vx + r[4] * vy + r[5] * vz, r[6] * vx + r[7] * vy + r[8] * vz)
-    w = (r[0] * wx + r[1] * wy + r[2] * wz, r[3] * wx + r[4] * wy + r[5] * wz, r[6] * wx + r[7] * wy + r[8] * wz)
-    ax, ay, az = pc[0] - p6[0], pc[1] - p6[1], pc[2] - p6[2]
-    rhs = (v[0] - (w[1] * az - w[2] * ay), v[1] - (w[2] * ax - w[0] * az), v[2] - (w[0] * ay - w[1] * ax), *w)
-    J = np.array(jac)
-    manipulability = abs(float(np.linalg.det(J)))
-    if manipulability < puma560.DEFAULT_MIN_MANIPULABILITY:
-        qd, result = puma560.inverse_velocity(q, v, w, tool)
-        return np.asarray(qd, dtype=float), result.manipulability
-    return np.linalg.solve(J, rhs), manipulability
-
-
 def plan_camera_motion(twist: Twist, duration_s: float, T_start: np.ndarray, q_guess: Sequence[float],
                        tool: puma560.ToolTransform, dt: float = 1e-3, limits: RampLimits | None = None
                        ) -> CameraMotionPlan:
@@ -180,7 +157,7 @@ def plan_camera_motion(twist: Twist, duration_s: float, T_start: np.ndarray, q_g
     damped = 0
     for k in range(n + 1):
         t = k * dt
-        rate, manip = _joint_rate(q[k], twist(t), tool)
+        rate, manip = puma560.joint_rate_for_camera_twist(q[k], twist(t), tool)
         qd[k] = rate
         min_manip = min(min_manip, manip)
         damped += int(manip < puma560.DEFAULT_MIN_MANIPULABILITY)
@@ -190,7 +167,7 @@ def plan_camera_motion(twist: Twist, duration_s: float, T_start: np.ndarray, q_g
         # pose (below 1e-7 rad over a run) with one Jacobian solve per sample, while the twist at each sample is
         # exact for the planned q, which is what the PID follows
         if k == 0:
-            mid, _ = _joint_rate(q[0] + 0.5 * dt * rate, twist(0.5 * dt), tool)
+            mid, _ = puma560.joint_rate_for_camera_twist(q[0] + 0.5 * dt * rate, twist(0.5 * dt), tool)
             q[1] = q[0] + dt * mid
         else:
             q[k + 1] = q[k] + dt * (1.5 * rate - 0.5 * qd[k - 1])

@@ -54,6 +54,7 @@ class PumaStation(StationBook):
         self.control_velocity = BackwardDifferenceVelocity(config.dt, config.control_velocity_cutoff_hz, n_joints=6)
         self.sent_velocity = BackwardDifferenceVelocity(config.dt, config.sent_velocity_cutoff_hz, n_joints=6)
         self.controller = Puma560JointController(config.dt, self.dynamics.gravity_floats, config.gains)
+        puma560.load_kernels(self.dynamics)  # before the loop: its first tick must not compile them
         q_m = self.encoders.read(self.plant.q)
         self.control_velocity.reset()
         self.sent_velocity.reset()

@@ -119,6 +119,11 @@ class PumaDevice:
             self._next_velocity_ns += self._velocity_period_ns
 
 
+def warm_up() -> None:
+    """Load the compiled dynamics and kinematics kernels (``puma560.load_kernels``) before a run starts."""
+    puma560.load_kernels()
+
+
 def lockstep_component(config: Mapping, bus, serial_link, seed: int = 0, cache: dict | None = None) -> PumaDevice:
     """The device for the lockstep runtime: ``serial_link`` is a byte line (``write(bytes)``)."""
     return PumaDevice(config, bus, SerialFrames(serial_link), plan_cache=cache)

@@ -169,6 +169,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+try:
+    import numba
+except ImportError:  # pragma: no cover - numba is a dependency; without it the kernels run as plain Python
+    numba = None
+
 Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
 
@@ -312,9 +317,20 @@ class Puma560Parameters:
 Frame = tuple[tuple[float, ...], Vec3]  # (row-major 3x3 rotation as 9 floats, origin)
 
 
+def _kernel(fn):
+    """A per-tick kernel: compiled by numba in nopython mode (machine code cached on disk beside this file, the
+    GIL released), plain Python if numba is missing; ``fn.py_func`` is the Python original either way. Kernels
+    take their constants as numpy arrays and the state as float tuples, and return tuples or arrays."""
+    if numba is None:  # pragma: no cover
+        fn.py_func = fn
+        return fn
+    return numba.njit(cache=True, nogil=True)(fn)
+
+
 def _chain_constants(link_length: Sequence[float], twist_deg: Sequence[float],
-                     joint_offset: Sequence[float]) -> tuple[tuple[float, float, float, float, float, float], ...]:
-    """Per joint (cos alpha, sin alpha, a, px, py, pz) with p the frame origin in the parent frame (Eq. 4-2)."""
+                     joint_offset: Sequence[float]) -> np.ndarray:
+    """Per joint (cos alpha, sin alpha, a, px, py, pz) with p the frame origin in the parent frame (Eq. 4-2),
+    shape (6, 6)."""
     out = []
     for a, alpha_deg, s in zip(link_length, twist_deg, joint_offset, strict=True):
         alpha = math.radians(alpha_deg)
@@ -323,18 +339,20 @@ def _chain_constants(link_length: Sequence[float], twist_deg: Sequence[float],
         ca, sa = (round(ca) if abs(ca - round(ca)) < 1e-12 else ca), (round(sa) if abs(sa - round(sa)) < 1e-12
                                                                       else sa)
         out.append((float(ca), float(sa), float(a), float(a), float(-sa * s), float(ca * s)))
-    return tuple(out)
+    return np.array(out)
 
 
 _THESIS_CHAIN = _chain_constants(THESIS_LINK_LENGTH_M, THESIS_TWIST_DEG, THESIS_JOINT_OFFSET_M)
 
 
-def _frames_floats(q: Sequence[float], chain=_THESIS_CHAIN) -> list[Frame]:
-    """World frames F_iT, i = 1..6, as (R row-major 9-tuple, origin) in plain floats (Eqs. 4-1, 4-2)."""
+@_kernel
+def _frames_kernel(q, chain):
+    """World frames F_iT, i = 1..6 (Eqs. 4-1, 4-2): row i is (R row-major 9, origin 3), shape (6, 12)."""
+    out = np.empty((6, 12))
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
     px = py = pz = 0.0
-    frames = []
-    for (ca, sa, _a, ox, oy, oz), th in zip(chain, q, strict=True):
+    for i in range(6):
+        ca, sa, ox, oy, oz = chain[i, 0], chain[i, 1], chain[i, 3], chain[i, 4], chain[i, 5]
         # origin: p += R o
         px, py, pz = (px + r00 * ox + r01 * oy + r02 * oz, py + r10 * ox + r11 * oy + r12 * oz,
                       pz + r20 * ox + r21 * oy + r22 * oz)
@@ -343,12 +361,26 @@ def _frames_floats(q: Sequence[float], chain=_THESIS_CHAIN) -> list[Frame]:
         r11, r12 = r11 * ca + r12 * sa, -r11 * sa + r12 * ca
         r21, r22 = r21 * ca + r22 * sa, -r21 * sa + r22 * ca
         # R = R Rz(theta): columns 0, 1 mix
-        c, s = math.cos(th), math.sin(th)
+        c, s = math.cos(q[i]), math.sin(q[i])
         r00, r01 = r00 * c + r01 * s, -r00 * s + r01 * c
         r10, r11 = r10 * c + r11 * s, -r10 * s + r11 * c
         r20, r21 = r20 * c + r21 * s, -r20 * s + r21 * c
-        frames.append(((r00, r01, r02, r10, r11, r12, r20, r21, r22), (px, py, pz)))
-    return frames
+        row = out[i]
+        row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7], row[8] = \
+            r00, r01, r02, r10, r11, r12, r20, r21, r22
+        row[9], row[10], row[11] = px, py, pz
+    return out
+
+
+def _frames_floats(q: Sequence[float], chain: np.ndarray = _THESIS_CHAIN) -> list[Frame]:
+    """World frames F_iT, i = 1..6, as (R row-major 9-tuple, origin) in plain floats (Eqs. 4-1, 4-2)."""
+    return [(tuple(row[:9]), tuple(row[9:])) for row in _frames_kernel(_floats(q), chain).tolist()]
+
+
+def _floats(v: Sequence[float]) -> tuple[float, ...]:
+    """A kernel's state argument: a tuple of floats (one compiled signature; a list would be a second, slower
+    one, and ints a third)."""
+    return v if type(v) is tuple and type(v[0]) is float else tuple(float(x) for x in v)
 
 
 def _as_q(q: Sequence[float] | np.ndarray) -> tuple[float, ...]:
@@ -434,6 +466,7 @@ class ToolTransform:
         # cached for the per-tick path (not dataclass fields: equality and hashing use the four fields only)
         object.__setattr__(self, "_rotation", _rpy_matrix(*self.mount_rotation_rpy_rad))
         object.__setattr__(self, "_offset", (self.a67_m + o[0], o[1], self.s6_m + o[2]))
+        object.__setattr__(self, "_mount", np.array(self._rotation + self._offset))  # the kernels' (12,) form
 
     def rotation_floats(self) -> tuple[float, ...]:
         """Rotation 6_C R (row-major 9-tuple)."""
@@ -452,24 +485,64 @@ class ToolTransform:
 DEFAULT_TOOL = ToolTransform(s6_m=0.15, a67_m=0.05)
 
 
+@_kernel
+def _tool_pose_kernel(f6, mount):
+    """Camera pose from frame 6 (a row of ``_frames_kernel``) and the mount (rotation 9, offset 3): (R_FC
+    row-major 9-tuple, projection centre)."""
+    m0, m1, m2, m3, m4, m5, m6, m7, m8, o0, o1, o2 = (mount[0], mount[1], mount[2], mount[3], mount[4], mount[5],
+                                                      mount[6], mount[7], mount[8], mount[9], mount[10], mount[11])
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = f6[0], f6[1], f6[2], f6[3], f6[4], f6[5], f6[6], f6[7], f6[8]
+    rc = (r0 * m0 + r1 * m3 + r2 * m6, r0 * m1 + r1 * m4 + r2 * m7, r0 * m2 + r1 * m5 + r2 * m8,
+          r3 * m0 + r4 * m3 + r5 * m6, r3 * m1 + r4 * m4 + r5 * m7, r3 * m2 + r4 * m5 + r5 * m8,
+          r6 * m0 + r7 * m3 + r8 * m6, r6 * m1 + r7 * m4 + r8 * m7, r6 * m2 + r7 * m5 + r8 * m8)
+    pc = (f6[9] + r0 * o0 + r1 * o1 + r2 * o2, f6[10] + r3 * o0 + r4 * o1 + r5 * o2,
+          f6[11] + r6 * o0 + r7 * o1 + r8 * o2)
+    return rc, pc
+
+
 def _tool_pose_floats(frame6: Frame, tool: ToolTransform) -> Frame:
-    r, p = frame6
-    m = tool.rotation_floats()
-    o = tool.offset_floats()
-    rc = tuple(r[3 * i] * m[j] + r[3 * i + 1] * m[3 + j] + r[3 * i + 2] * m[6 + j] for i in range(3) for j in range(3))
-    pc = tuple(p[i] + r[3 * i] * o[0] + r[3 * i + 1] * o[1] + r[3 * i + 2] * o[2] for i in range(3))
-    return rc, pc  # type: ignore[return-value]
+    return _tool_pose_kernel(np.array(frame6[0] + frame6[1]), tool._mount)  # type: ignore[attr-defined]
 
 
 def tool_pose(q: Sequence[float] | np.ndarray, tool: ToolTransform = DEFAULT_TOOL) -> np.ndarray:
     """World F <- camera frame C, shape (4, 4) (Eq. 4-3 extended by the camera's rotation)."""
-    return _homogeneous(_tool_pose_floats(_frames_floats(_as_q(q))[-1], tool))
+    return _homogeneous(camera_pose_floats(_as_q(q), tool))
+
+
+@_kernel
+def _camera_pose_kernel(q, chain, mount):
+    return _tool_pose_kernel(_frames_kernel(q, chain)[5], mount)
 
 
 def camera_pose_floats(q: Sequence[float], tool: ToolTransform = DEFAULT_TOOL) -> Frame:
     """(R_FC row-major, r_cam) only: forward kinematics and the tool, without the Jacobian (about half the cost
     of ``camera_state_floats``), for the per-tick pose streams."""
-    return _tool_pose_floats(_frames_floats(q)[-1], tool)
+    return _camera_pose_kernel(_floats(q), _THESIS_CHAIN, tool._mount)  # type: ignore[attr-defined]
+
+
+@_kernel
+def _camera_state_kernel(q, qd, chain, mount):
+    frames = _frames_kernel(q, chain)
+    p6x, p6y, p6z = frames[5, 9], frames[5, 10], frames[5, 11]
+    v6x = v6y = v6z = wx = wy = wz = 0.0
+    for i in range(6):  # Eq. 4-4 without building J
+        r, rate = frames[i], qd[i]
+        sx, sy, sz = r[2] * rate, r[5] * rate, r[8] * rate
+        dx, dy, dz = p6x - r[9], p6y - r[10], p6z - r[11]
+        v6x += sy * dz - sz * dy
+        v6y += sz * dx - sx * dz
+        v6z += sx * dy - sy * dx
+        wx += sx
+        wy += sy
+        wz += sz
+    rc, pc = _tool_pose_kernel(frames[5], mount)
+    dx, dy, dz = pc[0] - p6x, pc[1] - p6y, pc[2] - p6z
+    vx, vy, vz = v6x + wy * dz - wz * dy, v6y + wz * dx - wx * dz, v6z + wx * dy - wy * dx
+    v_c = (rc[0] * vx + rc[3] * vy + rc[6] * vz, rc[1] * vx + rc[4] * vy + rc[7] * vz,
+           rc[2] * vx + rc[5] * vy + rc[8] * vz)
+    w_c = (rc[0] * wx + rc[3] * wy + rc[6] * wz, rc[1] * wx + rc[4] * wy + rc[7] * wz,
+           rc[2] * wx + rc[5] * wy + rc[8] * wz)
+    return rc, pc, (vx, vy, vz), (wx, wy, wz), v_c, w_c
 
 
 def camera_state_floats(q: Sequence[float], qd: Sequence[float], tool: ToolTransform = DEFAULT_TOOL
@@ -480,26 +553,32 @@ def camera_state_floats(q: Sequence[float], qd: Sequence[float], tool: ToolTrans
     frame); v_c, omega_c are the same expressed in the camera frame (R^T v, R^T omega), what the thesis's PUMA
     workstation sent over serial.
     """
-    frames = _frames_floats(q)
-    p6 = frames[-1][1]
-    v6x = v6y = v6z = wx = wy = wz = 0.0
-    for (r, p), rate in zip(frames, qd, strict=True):  # Eq. 4-4 without building J
-        sx, sy, sz = r[2] * rate, r[5] * rate, r[8] * rate
-        dx, dy, dz = p6[0] - p[0], p6[1] - p[1], p6[2] - p[2]
-        v6x += sy * dz - sz * dy
-        v6y += sz * dx - sx * dz
-        v6z += sx * dy - sy * dx
-        wx += sx
-        wy += sy
-        wz += sz
-    rc, pc = _tool_pose_floats(frames[-1], tool)
-    dx, dy, dz = pc[0] - p6[0], pc[1] - p6[1], pc[2] - p6[2]
-    vx, vy, vz = v6x + wy * dz - wz * dy, v6y + wz * dx - wx * dz, v6z + wx * dy - wy * dx
-    v_c = (rc[0] * vx + rc[3] * vy + rc[6] * vz, rc[1] * vx + rc[4] * vy + rc[7] * vz,
-           rc[2] * vx + rc[5] * vy + rc[8] * vz)
-    w_c = (rc[0] * wx + rc[3] * wy + rc[6] * wz, rc[1] * wx + rc[4] * wy + rc[7] * wz,
-           rc[2] * wx + rc[5] * wy + rc[8] * wz)
-    return rc, pc, (vx, vy, vz), (wx, wy, wz), v_c, w_c
+    return _camera_state_kernel(_floats(q), _floats(qd), _THESIS_CHAIN, tool._mount)  # type: ignore[attr-defined]
+
+
+@_kernel
+def _joint_rate_kernel(q, u, chain, mount, min_manipulability):
+    """Eq. 4-6 for a camera-frame twist u = (v_c, omega): qd = J^-1 [R v_c - (R omega) x (P_tool - P_6); R omega]
+    and |det J| (the manipulability); qd is NaN where |det J| < ``min_manipulability`` (the caller damps)."""
+    frames = _frames_kernel(q, chain)
+    jac = np.empty((6, 6))
+    p6x, p6y, p6z = frames[5, 9], frames[5, 10], frames[5, 11]
+    for i in range(6):  # Eq. 4-4, column i = [S_i x (P6 - P_i); S_i]
+        r = frames[i]
+        sx, sy, sz = r[2], r[5], r[8]
+        dx, dy, dz = p6x - r[9], p6y - r[10], p6z - r[11]
+        jac[0, i], jac[1, i], jac[2, i] = sy * dz - sz * dy, sz * dx - sx * dz, sx * dy - sy * dx
+        jac[3, i], jac[4, i], jac[5, i] = sx, sy, sz
+    r, pc = _tool_pose_kernel(frames[5], mount)
+    vx, vy, vz, wx, wy, wz = u[0], u[1], u[2], u[3], u[4], u[5]
+    v0, v1, v2 = r[0] * vx + r[1] * vy + r[2] * vz, r[3] * vx + r[4] * vy + r[5] * vz, r[6] * vx + r[7] * vy + r[8] * vz
+    w0, w1, w2 = r[0] * wx + r[1] * wy + r[2] * wz, r[3] * wx + r[4] * wy + r[5] * wz, r[6] * wx + r[7] * wy + r[8] * wz
+    ax, ay, az = pc[0] - p6x, pc[1] - p6y, pc[2] - p6z
+    rhs = np.array([v0 - (w1 * az - w2 * ay), v1 - (w2 * ax - w0 * az), v2 - (w0 * ay - w1 * ax), w0, w1, w2])
+    manip = abs(np.linalg.det(jac))
+    if manip < min_manipulability:
+        return np.full(6, np.nan), manip
+    return np.linalg.solve(jac, rhs), manip
 
 
 def tool_twist(q: Sequence[float] | np.ndarray, qd: Sequence[float] | np.ndarray,
@@ -562,6 +641,21 @@ def inverse_velocity(q: Sequence[float] | np.ndarray, v_tool_world: Sequence[flo
     return qd, InverseVelocityResult(manip, True, math.sqrt(lam2))
 
 
+def joint_rate_for_camera_twist(q: Sequence[float] | np.ndarray, u: Sequence[float] | np.ndarray,
+                                tool: ToolTransform = DEFAULT_TOOL) -> tuple[np.ndarray, float]:
+    """Eq. 4-6 for a camera-frame twist u = (v_c, omega): qd = J^-1 [R v_c - (R omega) x (P_tool - P_6); R omega]
+    and the manipulability |det J|. One compiled kernel (a plan makes some 10 000 of these calls); below
+    ``DEFAULT_MIN_MANIPULABILITY`` it is ``inverse_velocity``'s damped least squares."""
+    qv, uv = np.asarray(q, dtype=float).reshape(6), np.asarray(u, dtype=float).reshape(6)
+    qd, manip = _joint_rate_kernel(qv, uv, _THESIS_CHAIN, tool._mount,  # type: ignore[attr-defined]
+                                   DEFAULT_MIN_MANIPULABILITY)
+    if manip >= DEFAULT_MIN_MANIPULABILITY:
+        return qd, manip
+    r = np.array(camera_pose_floats(tuple(qv.tolist()), tool)[0]).reshape(3, 3)
+    qd, result = inverse_velocity(qv, r @ uv[:3], r @ uv[3:], tool)
+    return np.asarray(qd, dtype=float), result.manipulability
+
+
 def manipulability(q: Sequence[float] | np.ndarray) -> float:
     """sqrt(det(J J^T)) of the Eq. 4-4 Jacobian."""
     jac = jacobian(q)
@@ -588,7 +682,7 @@ class Puma560Dynamics:
         self._chain = _chain_constants(p.link_length_m, p.twist_deg, p.joint_offset_m)
         links = []
         for i in range(6):
-            ca, sa, _a, px, py, pz = self._chain[i]
+            ca, sa, _a, px, py, pz = self._chain[i].tolist()
             m = p.mass_kg[i]
             rx, ry, rz = p.com_m[i]
             ixx, iyy, izz, ixy, iyz, ixz = p.inertia_kg_m2[i]
@@ -600,7 +694,6 @@ class Puma560Dynamics:
             oyz = iyz - m * ry * rz
             oxz = ixz - m * rx * rz
             links.append((ca, sa, px, py, pz, m, m * rx, m * ry, m * rz, oxx, oyy, ozz, oxy, oyz, oxz))
-        self._links = tuple(links)
         g = p.gravity_m_s2
         self._g = g
         motor = tuple(gr * gr * jm for gr, jm in zip(p.gear_ratio, p.motor_inertia_kg_m2, strict=True))
@@ -620,167 +713,27 @@ class Puma560Dynamics:
         self._coulomb_pos = tuple(pos)
         self._coulomb_neg = tuple(neg)
         self._inv_width = 1.0 / p.coulomb_velocity_width_rad_s
+        # the kernels' form: one row per link, the 15 link constants then motor inertia, viscous and Coulomb terms
+        self._model = np.array([(*links[i], self._motor[i], self._viscous[i], pos[i], neg[i]) for i in range(6)])
+        self._model.setflags(write=False)
 
-    # ---------------------------------------------------------------- plain-float kernels
-
-    def _rne(self, q: Sequence[float], qd: Sequence[float], qdd: Sequence[float] | None, gravity: float,
-             cs: list[tuple[float, float]] | None = None) -> list[float]:
-        """Rigid-body joint torques (no motor inertia, no friction) by recursive Newton-Euler in the link frames.
-
-        Outward: angular velocity w, angular acceleration wd and linear acceleration vd of each frame origin
-        (base acceleration (0, 0, gravity) stands for gravity); link force F = m vd + wd x h + w x (w x h) and
-        moment about the origin N = I_o wd + w x (I_o w) + h x vd, with h = m r. Inward: f_i = F_i + R f_(i+1),
-        n_i = N_i + R n_(i+1) + p_(i+1) x (R f_(i+1)); tau_i = n_i . z_i.
-        """
-        links = self._links
-        if cs is None:
-            cs = [(math.cos(t), math.sin(t)) for t in q]
-        wx = wy = wz = 0.0
-        ax = ay = az = 0.0  # angular acceleration
-        vx, vy, vz = 0.0, 0.0, gravity  # linear acceleration of the origin
-        forces = []
-        for i in range(6):
-            ca, sa, px, py, pz, m, hx, hy, hz, oxx, oyy, ozz, oxy, oyz, oxz = links[i]
-            c, s = cs[i]
-            qdi = qd[i]
-            qddi = qdd[i] if qdd is not None else 0.0
-            # acceleration of this origin in the parent frame: vd + wd x p + w x (w x p)
-            tx, ty, tz = wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
-            ux = vx + ay * pz - az * py + wy * tz - wz * ty
-            uy = vy + az * px - ax * pz + wz * tx - wx * tz
-            uz = vz + ax * py - ay * px + wx * ty - wy * tx
-            # parent -> child: R^T v with R = Rx(alpha) Rz(theta)
-            k = ca * uy + sa * uz
-            vx, vy, vz = c * ux + s * k, c * k - s * ux, ca * uz - sa * uy
-            k = ca * wy + sa * wz
-            bx, by, bz = c * wx + s * k, c * k - s * wx, ca * wz - sa * wy  # R^T w_parent
-            k = ca * ay + sa * az
-            ax, ay, az = c * ax + s * k + by * qdi, c * k - s * ax - bx * qdi, ca * az - sa * ay + qddi
-            wx, wy, wz = bx, by, bz + qdi
-            # w x h, then w x (w x h)
-            tx, ty, tz = wy * hz - wz * hy, wz * hx - wx * hz, wx * hy - wy * hx
-            fx = m * vx + ay * hz - az * hy + wy * tz - wz * ty
-            fy = m * vy + az * hx - ax * hz + wz * tx - wx * tz
-            fz = m * vz + ax * hy - ay * hx + wx * ty - wy * tx
-            # I_o w and I_o wd
-            iwx = oxx * wx + oxy * wy + oxz * wz
-            iwy = oxy * wx + oyy * wy + oyz * wz
-            iwz = oxz * wx + oyz * wy + ozz * wz
-            nx = oxx * ax + oxy * ay + oxz * az + wy * iwz - wz * iwy + hy * vz - hz * vy
-            ny = oxy * ax + oyy * ay + oyz * az + wz * iwx - wx * iwz + hz * vx - hx * vz
-            nz = oxz * ax + oyz * ay + ozz * az + wx * iwy - wy * iwx + hx * vy - hy * vx
-            forces.append((fx, fy, fz, nx, ny, nz))
-        return _backward_forces(links, cs, forces)
-
-    def _crba(self, cs: list[tuple[float, float]]) -> list[list[float]]:
-        """Rigid-body mass matrix by the composite-rigid-body algorithm (no motor inertia).
-
-        Composite bodies (mass, first moment h, inertia about the frame origin) are accumulated from the hand
-        inward, each moved into its parent frame (R I R^T plus the shifted-origin terms); column j is the
-        spatial force (z x h_j, I_j z) of the composite body j, carried to the base frame by frame.
-        """
-        links = self._links
-        mm = [[0.0] * 6 for _ in range(6)]
-        # composite of link 6
-        cm, chx, chy, chz, cxx, cyy, czz, cxy, cyz, cxz = links[5][5:]
-        for j in range(5, -1, -1):
-            if j < 5:
-                # composite of subtree j+1 (in frame j+1) -> frame j, added to link j
-                ca, sa, px, py, pz = links[j + 1][:5]
-                c, s = cs[j + 1]
-                # rotate first moment: Rz then Rx
-                t = s * chx + c * chy
-                rhx, rhy, rhz = c * chx - s * chy, ca * t - sa * chz, sa * t + ca * chz
-                # Rz I Rz^T
-                c2, s2, cs2 = c * c, s * s, c * s
-                xx = c2 * cxx - 2.0 * cs2 * cxy + s2 * cyy
-                yy = s2 * cxx + 2.0 * cs2 * cxy + c2 * cyy
-                xy = cs2 * (cxx - cyy) + (c2 - s2) * cxy
-                xz = c * cxz - s * cyz
-                yz = s * cxz + c * cyz
-                zz = czz
-                # Rx I Rx^T
-                ca2, sa2, csa = ca * ca, sa * sa, ca * sa
-                yy, zz, yz = (ca2 * yy - 2.0 * csa * yz + sa2 * zz, sa2 * yy + 2.0 * csa * yz + ca2 * zz,
-                              csa * (yy - zz) + (ca2 - sa2) * yz)
-                xy, xz = ca * xy - sa * xz, sa * xy + ca * xz
-                # shift the origin by p: + m (|p|^2 1 - p p^T) + 2 (p . hr) 1 - p hr^T - hr p^T
-                pp = px * px + py * py + pz * pz
-                ph2 = 2.0 * (px * rhx + py * rhy + pz * rhz)
-                xx += cm * (pp - px * px) + ph2 - 2.0 * px * rhx
-                yy += cm * (pp - py * py) + ph2 - 2.0 * py * rhy
-                zz += cm * (pp - pz * pz) + ph2 - 2.0 * pz * rhz
-                xy += -cm * px * py - px * rhy - rhx * py
-                yz += -cm * py * pz - py * rhz - rhy * pz
-                xz += -cm * px * pz - px * rhz - rhx * pz
-                lk = links[j]
-                chx, chy, chz = lk[6] + rhx + cm * px, lk[7] + rhy + cm * py, lk[8] + rhz + cm * pz
-                cm = lk[5] + cm
-                cxx, cyy, czz, cxy, cyz, cxz = lk[9] + xx, lk[10] + yy, lk[11] + zz, lk[12] + xy, lk[13] + yz, \
-                    lk[14] + xz
-            # column j: spatial force of composite j for a unit rate of joint j
-            fx, fy, fz = -chy, chx, 0.0
-            nx, ny, nz = cxz, cyz, czz
-            mm[j][j] = nz
-            for i in range(j - 1, -1, -1):
-                ca, sa, px, py, pz = links[i + 1][:5]
-                c, s = cs[i + 1]
-                t = s * fx + c * fy
-                fx, fy, fz = c * fx - s * fy, ca * t - sa * fz, sa * t + ca * fz
-                t = s * nx + c * ny
-                nx, ny, nz = c * nx - s * ny, ca * t - sa * nz, sa * t + ca * nz
-                nx, ny, nz = nx + py * fz - pz * fy, ny + pz * fx - px * fz, nz + px * fy - py * fx
-                mm[i][j] = nz
-                mm[j][i] = nz
-        return mm
+    # ---------------------------------------------------------------- plain-float paths (kernels below)
 
     def friction_floats(self, qd: Sequence[float]) -> list[float]:
         """Joint friction torque the drives must overcome (same sign as qd), plain floats; zeros if off."""
         if not self._friction_on:
             return [0.0] * 6
-        out = []
-        inv_w = self._inv_width
-        for i in range(6):
-            v = qd[i]
-            mag = self._coulomb_pos[i] if v >= 0.0 else self._coulomb_neg[i]
-            out.append(self._viscous[i] * v + mag * math.tanh(v * inv_w))
-        return out
+        return _friction_kernel(self._model, self._inv_width, _floats(qd))[0].tolist()
 
-    def _friction_and_slope(self, qd: Sequence[float]) -> tuple[list[float], list[float]]:
-        inv_w = self._inv_width
-        f, d = [], []
-        for i in range(6):
-            v = qd[i]
-            mag = self._coulomb_pos[i] if v >= 0.0 else self._coulomb_neg[i]
-            th = math.tanh(v * inv_w)
-            f.append(self._viscous[i] * v + mag * th)
-            d.append(self._viscous[i] + mag * inv_w * (1.0 - th * th))
-        return f, d
-
-    def gravity_floats(self, q: Sequence[float]) -> list[float]:
-        """g(q): joint torques that hold the arm still against gravity (N m), plain floats.
-
-        Newton-Euler with qd = qdd = 0: the origins' accelerations are the base's (0, 0, g) rotated into each
-        link frame, F = m vd, N = h x vd; 8-13 us (the general ``_rne`` takes 16-25 us)."""
-        links = self._links
-        vx, vy, vz = 0.0, 0.0, self._g
-        cs = []
-        forces = []
-        for i in range(6):
-            ca, sa, _px, _py, _pz, m, hx, hy, hz = links[i][:9]
-            c, s = math.cos(q[i]), math.sin(q[i])
-            cs.append((c, s))
-            k = ca * vy + sa * vz
-            vx, vy, vz = c * vx + s * k, c * k - s * vx, ca * vz - sa * vy
-            forces.append((m * vx, m * vy, m * vz, hy * vz - hz * vy, hz * vx - hx * vz, hx * vy - hy * vx))
-        return _backward_forces(links, cs, forces)
+    def gravity_floats(self, q: Sequence[float]) -> tuple[float, ...]:
+        """g(q): joint torques that hold the arm still against gravity (N m), plain floats (``_gravity_kernel``)."""
+        return _gravity_kernel(self._model, self._g, _floats(q))
 
     def mass_matrix_floats(self, q: Sequence[float]) -> list[list[float]]:
-        cs = [(math.cos(t), math.sin(t)) for t in q]
-        mm = self._crba(cs)
-        for i in range(6):
-            mm[i][i] += self._motor[i]
-        return mm
+        c, s = _cos_sin(_floats(q))
+        mm = _crba_kernel(self._model, c, s)
+        mm[np.diag_indices(6)] += self._model[:, _MOTOR]
+        return mm.tolist()
 
     def forward_dynamics_floats(self, q: Sequence[float], qd: Sequence[float], tau: Sequence[float],
                                 implicit_dt: float = 0.0, velocity_step: Sequence[float] | None = None
@@ -791,25 +744,15 @@ class Puma560Dynamics:
         alone): (M + h D) qdd = tau - c - g - F(qd) + D delta, D = dF/dqd, where ``velocity_step`` delta
         (default 0) is the part of the velocity change over the step that is already known (used by the plant).
         """
-        cs = [(math.cos(t), math.sin(t)) for t in q]
-        bias = self._rne(q, qd, None, self._g, cs)
-        mm = self._crba(cs)
-        motor = self._motor
-        rhs = [tau[i] - bias[i] for i in range(6)]
-        if self._friction_on:
-            fr, slope = self._friction_and_slope(qd)
-            for i in range(6):
-                rhs[i] -= fr[i]
-                if implicit_dt > 0.0:
-                    mm[i][i] += motor[i] + implicit_dt * slope[i]
-                    if velocity_step is not None:
-                        rhs[i] += slope[i] * velocity_step[i]
-                else:
-                    mm[i][i] += motor[i]
-        else:
-            for i in range(6):
-                mm[i][i] += motor[i]
-        return _cholesky_solve6(mm, rhs)
+        known = _ZERO6 if velocity_step is None else _floats(velocity_step)
+        return _forward_dynamics_kernel(self._model, self._g, self._inv_width, self._friction_on, _floats(q),
+                                        _floats(qd), _floats(tau), float(implicit_dt), known).tolist()
+
+    def _rne(self, q: Sequence[float], qd: Sequence[float], qdd: Sequence[float] | None, gravity: float
+             ) -> list[float]:
+        c, s = _cos_sin(_floats(q))
+        return _rne_kernel(self._model, c, s, _floats(qd), _ZERO6 if qdd is None else _floats(qdd),
+                           float(gravity)).tolist()
 
     # ---------------------------------------------------------------- numpy API
 
@@ -867,20 +810,86 @@ class Puma560Dynamics:
         return np.array(out)
 
 
-def _backward_forces(links, cs: list[tuple[float, float]], forces: list[tuple[float, ...]]) -> list[float]:
-    """The inward pass of Newton-Euler: sum the link forces and moments from the hand to the base, each carried
-    into its parent frame (R v = Rx(alpha) Rz(theta) v, moment shifted by the joint origin), and take the joint
-    torques as the z moments. Plain floats."""
-    tau = [0.0] * 6
+# The dynamics kernels (numba, see ``_kernel``). ``model`` is ``Puma560Dynamics._model``: per link (cos alpha,
+# sin alpha, origin p (3), mass m, first moment h = m r (3), inertia about the frame origin I_o (xx, yy, zz, xy,
+# yz, xz)), then the reflected motor inertia G^2 Jm, the viscous coefficient B G^2 and the Coulomb magnitudes
+# for qd > 0 and qd < 0, all at the joint.
+_MOTOR, _VISCOUS, _COULOMB_POS, _COULOMB_NEG = 15, 16, 17, 18
+_ZERO6 = (0.0,) * 6
+
+
+@_kernel
+def _cos_sin(q):
+    c, s = np.empty(6), np.empty(6)
+    for i in range(6):
+        c[i], s[i] = math.cos(q[i]), math.sin(q[i])
+    return c, s
+
+
+@_kernel
+def _rne_kernel(model, c, s, qd, qdd, gravity):
+    """Rigid-body joint torques (no motor inertia, no friction) by recursive Newton-Euler in the link frames.
+
+    Outward: angular velocity w, angular acceleration wd and linear acceleration vd of each frame origin (base
+    acceleration (0, 0, gravity) stands for gravity); link force F = m vd + wd x h + w x (w x h) and moment
+    about the origin N = I_o wd + w x (I_o w) + h x vd, with h = m r. Inward (``_backward_forces``):
+    f_i = F_i + R f_(i+1), n_i = N_i + R n_(i+1) + p_(i+1) x (R f_(i+1)); tau_i = n_i . z_i.
+    """
+    forces = np.empty((6, 6))
+    wx = wy = wz = 0.0
+    ax = ay = az = 0.0  # angular acceleration
+    vx, vy, vz = 0.0, 0.0, gravity  # linear acceleration of the origin
+    for i in range(6):
+        lk = model[i]
+        ca, sa, px, py, pz, m, hx, hy, hz = lk[0], lk[1], lk[2], lk[3], lk[4], lk[5], lk[6], lk[7], lk[8]
+        oxx, oyy, ozz, oxy, oyz, oxz = lk[9], lk[10], lk[11], lk[12], lk[13], lk[14]
+        ci, si = c[i], s[i]
+        qdi, qddi = qd[i], qdd[i]
+        # acceleration of this origin in the parent frame: vd + wd x p + w x (w x p)
+        tx, ty, tz = wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
+        ux = vx + ay * pz - az * py + wy * tz - wz * ty
+        uy = vy + az * px - ax * pz + wz * tx - wx * tz
+        uz = vz + ax * py - ay * px + wx * ty - wy * tx
+        # parent -> child: R^T v with R = Rx(alpha) Rz(theta)
+        k = ca * uy + sa * uz
+        vx, vy, vz = ci * ux + si * k, ci * k - si * ux, ca * uz - sa * uy
+        k = ca * wy + sa * wz
+        bx, by, bz = ci * wx + si * k, ci * k - si * wx, ca * wz - sa * wy  # R^T w_parent
+        k = ca * ay + sa * az
+        ax, ay, az = ci * ax + si * k + by * qdi, ci * k - si * ax - bx * qdi, ca * az - sa * ay + qddi
+        wx, wy, wz = bx, by, bz + qdi
+        # w x h, then w x (w x h)
+        tx, ty, tz = wy * hz - wz * hy, wz * hx - wx * hz, wx * hy - wy * hx
+        f = forces[i]
+        f[0] = m * vx + ay * hz - az * hy + wy * tz - wz * ty
+        f[1] = m * vy + az * hx - ax * hz + wz * tx - wx * tz
+        f[2] = m * vz + ax * hy - ay * hx + wx * ty - wy * tx
+        # I_o w and I_o wd
+        iwx = oxx * wx + oxy * wy + oxz * wz
+        iwy = oxy * wx + oyy * wy + oyz * wz
+        iwz = oxz * wx + oyz * wy + ozz * wz
+        f[3] = oxx * ax + oxy * ay + oxz * az + wy * iwz - wz * iwy + hy * vz - hz * vy
+        f[4] = oxy * ax + oyy * ay + oyz * az + wz * iwx - wx * iwz + hz * vx - hx * vz
+        f[5] = oxz * ax + oyz * ay + ozz * az + wx * iwy - wy * iwx + hx * vy - hy * vx
+    return _backward_forces(model, c, s, forces)
+
+
+@_kernel
+def _backward_forces(model, c, s, forces):
+    """The inward pass of Newton-Euler: sum the link forces and moments (rows of ``forces``) from the hand to
+    the base, each carried into its parent frame (R v = Rx(alpha) Rz(theta) v, moment shifted by the joint
+    origin), and take the joint torques as the z moments."""
+    tau = np.empty(6)
     fx = fy = fz = nx = ny = nz = 0.0
     for i in range(5, -1, -1):
         if i < 5:
-            ca, sa, px, py, pz = links[i + 1][:5]
-            c, s = cs[i + 1]
-            t = s * fx + c * fy
-            fx, fy, fz = c * fx - s * fy, ca * t - sa * fz, sa * t + ca * fz
-            t = s * nx + c * ny
-            nx, ny, nz = c * nx - s * ny, ca * t - sa * nz, sa * t + ca * nz
+            lk = model[i + 1]
+            ca, sa, px, py, pz = lk[0], lk[1], lk[2], lk[3], lk[4]
+            ci, si = c[i + 1], s[i + 1]
+            t = si * fx + ci * fy
+            fx, fy, fz = ci * fx - si * fy, ca * t - sa * fz, sa * t + ca * fz
+            t = si * nx + ci * ny
+            nx, ny, nz = ci * nx - si * ny, ca * t - sa * nz, sa * t + ca * nz
             nx, ny, nz = nx + py * fz - pz * fy, ny + pz * fx - px * fz, nz + px * fy - py * fx
         lf = forces[i]
         fx, fy, fz = fx + lf[0], fy + lf[1], fz + lf[2]
@@ -889,17 +898,171 @@ def _backward_forces(links, cs: list[tuple[float, float]], forces: list[tuple[fl
     return tau
 
 
-def _cholesky_solve6(a: list[list[float]], b: Sequence[float]) -> list[float]:
-    """Solve A x = b for a symmetric positive definite 6x6 A (list of rows, only the lower triangle is read) by
-    Cholesky factorisation A = L L^T and two triangular solves, fully unrolled (plain floats: about 3-4 us here,
-    against 12-20 us for the same algorithm written with loops)."""
+@_kernel
+def _crba_kernel(model, c, s):
+    """Rigid-body mass matrix by the composite-rigid-body algorithm (no motor inertia), shape (6, 6).
+
+    Composite bodies (mass, first moment h, inertia about the frame origin) are accumulated from the hand
+    inward, each moved into its parent frame (R I R^T plus the shifted-origin terms); column j is the spatial
+    force (z x h_j, I_j z) of the composite body j, carried to the base frame by frame.
+    """
+    mm = np.zeros((6, 6))
+    lk = model[5]  # composite of link 6
+    cm, chx, chy, chz = lk[5], lk[6], lk[7], lk[8]
+    cxx, cyy, czz, cxy, cyz, cxz = lk[9], lk[10], lk[11], lk[12], lk[13], lk[14]
+    for j in range(5, -1, -1):
+        if j < 5:
+            # composite of subtree j+1 (in frame j+1) -> frame j, added to link j
+            lk = model[j + 1]
+            ca, sa, px, py, pz = lk[0], lk[1], lk[2], lk[3], lk[4]
+            cj, sj = c[j + 1], s[j + 1]
+            # rotate first moment: Rz then Rx
+            t = sj * chx + cj * chy
+            rhx, rhy, rhz = cj * chx - sj * chy, ca * t - sa * chz, sa * t + ca * chz
+            # Rz I Rz^T
+            c2, s2, cs2 = cj * cj, sj * sj, cj * sj
+            xx = c2 * cxx - 2.0 * cs2 * cxy + s2 * cyy
+            yy = s2 * cxx + 2.0 * cs2 * cxy + c2 * cyy
+            xy = cs2 * (cxx - cyy) + (c2 - s2) * cxy
+            xz = cj * cxz - sj * cyz
+            yz = sj * cxz + cj * cyz
+            zz = czz
+            # Rx I Rx^T
+            ca2, sa2, csa = ca * ca, sa * sa, ca * sa
+            yy, zz, yz = (ca2 * yy - 2.0 * csa * yz + sa2 * zz, sa2 * yy + 2.0 * csa * yz + ca2 * zz,
+                          csa * (yy - zz) + (ca2 - sa2) * yz)
+            xy, xz = ca * xy - sa * xz, sa * xy + ca * xz
+            # shift the origin by p: + m (|p|^2 1 - p p^T) + 2 (p . hr) 1 - p hr^T - hr p^T
+            pp = px * px + py * py + pz * pz
+            ph2 = 2.0 * (px * rhx + py * rhy + pz * rhz)
+            xx += cm * (pp - px * px) + ph2 - 2.0 * px * rhx
+            yy += cm * (pp - py * py) + ph2 - 2.0 * py * rhy
+            zz += cm * (pp - pz * pz) + ph2 - 2.0 * pz * rhz
+            xy += -cm * px * py - px * rhy - rhx * py
+            yz += -cm * py * pz - py * rhz - rhy * pz
+            xz += -cm * px * pz - px * rhz - rhx * pz
+            lk = model[j]
+            chx, chy, chz = lk[6] + rhx + cm * px, lk[7] + rhy + cm * py, lk[8] + rhz + cm * pz
+            cm = lk[5] + cm
+            cxx, cyy, czz, cxy, cyz, cxz = lk[9] + xx, lk[10] + yy, lk[11] + zz, lk[12] + xy, lk[13] + yz, \
+                lk[14] + xz
+        # column j: spatial force of composite j for a unit rate of joint j
+        fx, fy, fz = -chy, chx, 0.0
+        nx, ny, nz = cxz, cyz, czz
+        mm[j, j] = nz
+        for i in range(j - 1, -1, -1):
+            lk = model[i + 1]
+            ca, sa, px, py, pz = lk[0], lk[1], lk[2], lk[3], lk[4]
+            ci, si = c[i + 1], s[i + 1]
+            t = si * fx + ci * fy
+            fx, fy, fz = ci * fx - si * fy, ca * t - sa * fz, sa * t + ca * fz
+            t = si * nx + ci * ny
+            nx, ny, nz = ci * nx - si * ny, ca * t - sa * nz, sa * t + ca * nz
+            nx, ny, nz = nx + py * fz - pz * fy, ny + pz * fx - px * fz, nz + px * fy - py * fx
+            mm[i, j] = nz
+            mm[j, i] = nz
+    return mm
+
+
+@_kernel
+def _friction_kernel(model, inv_width, qd):
+    """Friction torque (viscous plus tanh-smoothed Coulomb) and its slope dF/dqd per joint."""
+    f, d = np.empty(6), np.empty(6)
+    for i in range(6):
+        v = qd[i]
+        mag = model[i, _COULOMB_POS] if v >= 0.0 else model[i, _COULOMB_NEG]
+        th = math.tanh(v * inv_width)
+        f[i] = model[i, _VISCOUS] * v + mag * th
+        d[i] = model[i, _VISCOUS] + mag * inv_width * (1.0 - th * th)
+    return f, d
+
+
+@_kernel
+def _gravity_kernel(model, gravity, q):
+    """g(q) as a 6-tuple: Newton-Euler with qd = qdd = 0 (the base's (0, 0, g) rotated into each link frame,
+    F = m vd, N = h x vd)."""
+    c, s = _cos_sin(q)
+    forces = np.empty((6, 6))
+    vx, vy, vz = 0.0, 0.0, gravity
+    for i in range(6):
+        lk = model[i]
+        ca, sa, m, hx, hy, hz = lk[0], lk[1], lk[5], lk[6], lk[7], lk[8]
+        k = ca * vy + sa * vz
+        vx, vy, vz = c[i] * vx + s[i] * k, c[i] * k - s[i] * vx, ca * vz - sa * vy
+        f = forces[i]
+        f[0], f[1], f[2], f[3], f[4], f[5] = m * vx, m * vy, m * vz, hy * vz - hz * vy, hz * vx - hx * vz, \
+            hx * vy - hy * vx
+    return _tuple6(_backward_forces(model, c, s, forces))
+
+
+@_kernel
+def _tuple6(a):
+    return (a[0], a[1], a[2], a[3], a[4], a[5])
+
+
+@_kernel
+def _forward_dynamics_kernel(model, gravity, inv_width, friction_on, q, qd, tau, implicit_dt, known):
+    """qdd (array) from (M + h D) qdd = tau - c - g - F(qd) + D known (``forward_dynamics_floats``)."""
+    c, s = _cos_sin(q)
+    rhs = _rne_kernel(model, c, s, qd, _ZERO6, gravity)
+    mm = _crba_kernel(model, c, s)
+    for i in range(6):
+        rhs[i] = tau[i] - rhs[i]
+    if friction_on:
+        fr, slope = _friction_kernel(model, inv_width, qd)
+        for i in range(6):
+            rhs[i] -= fr[i]
+            if implicit_dt > 0.0:
+                mm[i, i] += model[i, _MOTOR] + implicit_dt * slope[i]
+                rhs[i] += slope[i] * known[i]
+            else:
+                mm[i, i] += model[i, _MOTOR]
+    else:
+        for i in range(6):
+            mm[i, i] += model[i, _MOTOR]
+    return _cholesky_solve6(mm, rhs)
+
+
+@_kernel
+def _plant_step_kernel(model, gravity, inv_width, friction_on, q, qd, qdd, tau, h, substeps, leapfrog):
+    """``substeps`` steps of h with tau held (``Puma560Plant``): the new (q, qd, qdd) as 6-tuples."""
+    qa, qda, qdda = np.empty(6), np.empty(6), np.empty(6)
+    qm, qdp, known = np.empty(6), np.empty(6), np.empty(6)
+    for i in range(6):
+        qa[i], qda[i], qdda[i] = q[i], qd[i], qdd[i]
+    half = 0.5 * h
+    for _ in range(substeps):
+        if leapfrog:
+            for i in range(6):
+                qm[i] = qa[i] + half * qda[i]
+                qdp[i] = qda[i] + half * qdda[i]
+                # friction implicit around qd_p: the remaining velocity change is dt qdd - dt/2 qdd_prev
+                known[i] = -half * qdda[i]
+            acc = _forward_dynamics_kernel(model, gravity, inv_width, friction_on, qm, qdp, tau, h, known)
+            for i in range(6):
+                qda[i] = qda[i] + h * acc[i]
+                qa[i] = qm[i] + half * qda[i]
+                qdda[i] = acc[i]
+        else:
+            acc = _forward_dynamics_kernel(model, gravity, inv_width, friction_on, qa, qda, tau, h, _ZERO6)
+            for i in range(6):
+                qda[i] = qda[i] + h * acc[i]
+                qa[i] = qa[i] + h * qda[i]
+                qdda[i] = acc[i]
+    return _tuple6(qa), _tuple6(qda), _tuple6(qdda)
+
+
+@_kernel
+def _cholesky_solve6(a, b):
+    """Solve A x = b for a symmetric positive definite 6x6 A (only the lower triangle is read) by Cholesky
+    factorisation A = L L^T and two triangular solves, unrolled."""
     sqrt = math.sqrt
-    a00, _, _, _, _, _ = a[0]
-    a10, a11, _, _, _, _ = a[1]
-    a20, a21, a22, _, _, _ = a[2]
-    a30, a31, a32, a33, _, _ = a[3]
-    a40, a41, a42, a43, a44, _ = a[4]
-    a50, a51, a52, a53, a54, a55 = a[5]
+    a00 = a[0, 0]
+    a10, a11 = a[1, 0], a[1, 1]
+    a20, a21, a22 = a[2, 0], a[2, 1], a[2, 2]
+    a30, a31, a32, a33 = a[3, 0], a[3, 1], a[3, 2], a[3, 3]
+    a40, a41, a42, a43, a44 = a[4, 0], a[4, 1], a[4, 2], a[4, 3], a[4, 4]
+    a50, a51, a52, a53, a54, a55 = a[5, 0], a[5, 1], a[5, 2], a[5, 3], a[5, 4], a[5, 5]
     d = a00
     if d <= 0.0:
         raise ValueError("mass matrix is not positive definite")
@@ -951,18 +1114,30 @@ def _cholesky_solve6(a: list[list[float]], b: Sequence[float]) -> list[float]:
     y3 = (b[3] - l30 * y0 - l31 * y1 - l32 * y2) * r3
     y4 = (b[4] - l40 * y0 - l41 * y1 - l42 * y2 - l43 * y3) * r4
     y5 = (b[5] - l50 * y0 - l51 * y1 - l52 * y2 - l53 * y3 - l54 * y4) * r5
-    x5 = (y5) * r5
-    x4 = (y4 - l54 * x5) * r4
-    x3 = (y3 - l43 * x4 - l53 * x5) * r3
-    x2 = (y2 - l32 * x3 - l42 * x4 - l52 * x5) * r2
-    x1 = (y1 - l21 * x2 - l31 * x3 - l41 * x4 - l51 * x5) * r1
-    x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3 - l40 * x4 - l50 * x5) * r0
-    return [x0, x1, x2, x3, x4, x5]
+    x = np.empty(6)
+    x[5] = (y5) * r5
+    x[4] = (y4 - l54 * x[5]) * r4
+    x[3] = (y3 - l43 * x[4] - l53 * x[5]) * r3
+    x[2] = (y2 - l32 * x[3] - l42 * x[4] - l52 * x[5]) * r2
+    x[1] = (y1 - l21 * x[2] - l31 * x[3] - l41 * x[4] - l51 * x[5]) * r1
+    x[0] = (y0 - l10 * x[1] - l20 * x[2] - l30 * x[3] - l40 * x[4] - l50 * x[5]) * r0
+    return x
 
 
 # --------------------------------------------------------------------------------------------------------------
 # Plant
 # --------------------------------------------------------------------------------------------------------------
+
+def load_kernels(dynamics: Puma560Dynamics | None = None) -> None:
+    """Compile (or load from the disk cache) every per-tick kernel now, by calling each once, so that a real-time
+    loop's first ticks do not pay for it (about 0.3 s from the cache, some seconds on a fresh checkout)."""
+    d = dynamics or Puma560Dynamics()
+    q, zero = tuple(DOWNWARD_START_Q), (0.0,) * 6
+    d.gravity_floats(q)
+    _plant_step_kernel(d._model, d._g, d._inv_width, d._friction_on, q, zero, zero, zero, 1e-3, 1, True)
+    camera_pose_floats(q)
+    camera_state_floats(q, zero)
+
 
 #: Downward-looking start configuration (radians) for DEFAULT_TOOL, elbow up: (0, -73.686, 174.756, 0, 78.930, 0)
 #: deg. The camera's projection centre is at (0.5, 0.1505, 0.2) m in F, 0.8 m above a table plane 0.6 m below
@@ -1029,25 +1204,10 @@ class Puma560Plant:
 
     def step(self, tau: Sequence[float]) -> None:
         t0 = time.perf_counter_ns()
-        fd = self.dynamics.forward_dynamics_floats
-        h = self._h
-        q, qd, qdd = self.q, self.qd, self.qdd
-        if self.integrator == "leapfrog":
-            half = 0.5 * h
-            for _ in range(self.substeps):
-                qm = [q[i] + half * qd[i] for i in range(6)]
-                qdp = [qd[i] + half * qdd[i] for i in range(6)]
-                # friction implicit around qd_p: the remaining velocity change is dt qdd - dt/2 qdd_prev
-                known = [-half * qdd[i] for i in range(6)]
-                qdd = fd(qm, qdp, tau, h, known)
-                qd = [qd[i] + h * qdd[i] for i in range(6)]
-                q = [qm[i] + half * qd[i] for i in range(6)]
-        else:
-            for _ in range(self.substeps):
-                qdd = fd(q, qd, tau, h, None)
-                qd = [qd[i] + h * qdd[i] for i in range(6)]
-                q = [q[i] + h * qd[i] for i in range(6)]
-        self.q, self.qd, self.qdd = tuple(q), tuple(qd), tuple(qdd)
+        d = self.dynamics
+        self.q, self.qd, self.qdd = _plant_step_kernel(
+            d._model, d._g, d._inv_width, d._friction_on, self.q, self.qd, self.qdd, _floats(tau), self._h,
+            self.substeps, self.integrator == "leapfrog")
         self.ticks += 1
         self.time_s = self.ticks * self.dt
         ns = time.perf_counter_ns() - t0

@@ -14,10 +14,7 @@ offline (the toolbox is not a dependency of this project) with ``DHRobot([Revolu
 
 from __future__ import annotations
 
-import ast
-import inspect
 import math
-import textwrap
 import tomllib
 from pathlib import Path
 
@@ -477,16 +474,53 @@ def test_friction_only_dissipates_and_stays_stable() -> None:
     assert all(math.isfinite(v) for v in plant.q + plant.qd)
 
 
-def test_per_tick_code_uses_no_numpy() -> None:
-    functions = [pm.Puma560Plant.step, pm.Puma560Dynamics.forward_dynamics_floats, pm.Puma560Dynamics._rne,
-                 pm.Puma560Dynamics._crba, pm.Puma560Dynamics._friction_and_slope, pm._cholesky_solve6,
-                 pm.Puma560Dynamics.gravity_floats, pm.camera_state_floats, pm._frames_floats,
-                 pm._jacobian_floats, pm._tool_pose_floats]
-    for fn in functions:
-        tree = ast.parse(textwrap.dedent(inspect.getsource(fn)))
-        names = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
-        assert "np" not in names, fn.__qualname__
+KERNELS = ("_frames_kernel", "_tool_pose_kernel", "_camera_pose_kernel", "_camera_state_kernel",
+           "_joint_rate_kernel", "_cos_sin", "_rne_kernel", "_backward_forces", "_crba_kernel", "_friction_kernel",
+           "_gravity_kernel", "_tuple6", "_forward_dynamics_kernel", "_plant_step_kernel", "_cholesky_solve6")
+
+
+def test_per_tick_code_is_compiled() -> None:
+    import numba
+
+    pm.load_kernels()
+    for name in KERNELS:
+        kernel = getattr(pm, name)
+        assert isinstance(kernel, numba.core.registry.CPUDispatcher), name
+    for name in ("_plant_step_kernel", "_gravity_kernel", "_camera_pose_kernel", "_camera_state_kernel"):
+        assert getattr(pm, name).signatures, f"{name} was not compiled by load_kernels"
     plant = Puma560Plant()
     plant.step((0.0,) * 6)
     assert isinstance(plant.q, tuple) and all(type(v) is float for v in plant.q + plant.qd)
     assert plant.last_step_ns > 0 and plant.max_step_ns >= plant.last_step_ns
+
+
+def _kernel_outputs(seed: int) -> list[np.ndarray]:
+    """Everything the per-tick path computes, for seeded random states (flattened)."""
+    rng = np.random.default_rng(seed)
+    dyn = Puma560Dynamics()
+    tool = ToolTransform(0.15, 0.05, (0.01, -0.02, 0.03), (0.002, 0.001, -0.003))
+    out = []
+    for _ in range(20):
+        q, qd = tuple(rng.uniform(-3, 3, 6).tolist()), tuple(rng.uniform(-2, 2, 6).tolist())
+        tau, known = tuple(rng.uniform(-30, 30, 6).tolist()), tuple(rng.uniform(-1e-3, 1e-3, 6).tolist())
+        out += [dyn.gravity_floats(q), dyn.forward_dynamics_floats(q, qd, tau),
+                dyn.forward_dynamics_floats(q, qd, tau, 1e-3, known), dyn.mass_matrix_floats(q),
+                dyn.inverse_dynamics(q, qd, tau), dyn.friction_floats(qd), sum(pm.camera_pose_floats(q, tool), ()),
+                sum(pm.camera_state_floats(q, qd, tool), ()), jacobian(q),
+                np.concatenate(pm.joint_rate_for_camera_twist(q, rng.uniform(-0.1, 0.1, 6), tool)[:1])]
+    plant = Puma560Plant(q0=tuple(rng.uniform(-1, 1, 6).tolist()))
+    for k in range(200):
+        plant.step(tuple(float(5.0 * math.sin(0.01 * k + i)) for i in range(6)))
+    out.append(plant.q + plant.qd + plant.qdd)
+    return [np.ravel(np.asarray(v, dtype=float)) for v in out]
+
+
+def test_compiled_kernels_match_their_python_source(monkeypatch: pytest.MonkeyPatch) -> None:
+    """numba compiles the same arithmetic in the same order (no fastmath): the results agree with the plain-Python
+    originals (``py_func``) to rounding, over a seeded sweep of states, the plant over 200 steps included."""
+    compiled = _kernel_outputs(3)
+    for name in KERNELS:  # the originals look their callees up in the module, so all of them run as Python
+        monkeypatch.setattr(pm, name, getattr(pm, name).py_func)
+    python = _kernel_outputs(3)
+    for a, b in zip(compiled, python, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
