@@ -25,7 +25,14 @@ from typing import Protocol
 
 from rt_pipeline.rt.clock import RealClock
 from rt_pipeline.rt.handshake import CONTROL_KEY, HELD, READY, RUNNING, STOPPING, poll_control, wait_for_start
-from rt_pipeline.rt.periodic import LoopOptions, PeriodicLoop, configure_current_thread, health_message
+from rt_pipeline.rt.periodic import (
+    LoopOptions,
+    PeriodicLoop,
+    configure_current_thread,
+    freeze_heap,
+    health_message,
+    raise_helper_threads,
+)
 from rt_pipeline.rt.stats import LoopStats
 from rt_pipeline.wire import keys
 
@@ -69,12 +76,15 @@ def run_realtime(component: DeviceComponent, session, fifo_priority: int | None 
     control = session.subscribe_fifo(CONTROL_KEY, 64)
     stop = {"flag": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__("flag", True))
+    freeze_heap()  # set-up is done: no full collection of its heap inside the loop (34 ms)
     t0_ns = wait_for_start(health, control, lambda: stop["flag"], clock.now_ns)
     if t0_ns is None:
         return 0
     seq = 1
     component.epoch_ns = t0_ns  # messages carry CLOCK_MONOTONIC: epoch + experiment time
     notes = configure_current_thread(LoopOptions(sched_fifo_priority=fifo_priority))
+    if fifo_priority:  # its helper threads too, or the loop waits on them (priority inversion)
+        notes += raise_helper_threads(max(1, fifo_priority - 1))
     for note in notes:
         print(f"{component.name}: {note}", file=sys.stderr)
     start_ns = t0_ns + component.start_time_ns

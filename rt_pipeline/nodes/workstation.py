@@ -370,6 +370,7 @@ def main(argv: list[str] | None = None) -> int:
     from rt_pipeline.io.bus import Bus, BusConfig
     from rt_pipeline.io.serial_link import SerialReader
     from rt_pipeline.rt.handshake import stop_requested, wait_for_start
+    from rt_pipeline.rt.periodic import freeze_heap
     from rt_pipeline.wire.messages import Health
 
     parser = argparse.ArgumentParser(prog="python -m rt_pipeline.nodes.workstation")
@@ -395,6 +396,7 @@ def main(argv: list[str] | None = None) -> int:
         ws = Workstation(cfg, matrices, bus, frames, velocities)
         health = bus.publisher(keys.health("workstation"))
         control = bus.subscribe_fifo("rtp/launcher/control", 64)
+        freeze_heap()  # set-up is done: no full collection of its heap while frames come in (34 ms)
         t0 = wait_for_start(health, control, lambda: stop["flag"])
         seq = 1
         if t0 is None:

@@ -112,3 +112,40 @@ def test_loop_statistics_travel_as_a_health_message() -> None:
     assert (msg.seq, msg.ticks, msg.missed, msg.overruns, msg.state) == (7, 100, 3, 1, 2)
     assert msg.compute_max_us == pytest.approx(3500.0)
     assert msg.compute_p50_us == pytest.approx(250.0, rel=0.05)
+
+
+HELPER_SCRIPT = r"""
+import gc, json, os, threading
+from rt_pipeline.rt.periodic import freeze_heap, raise_helper_threads
+ready, done = threading.Event(), threading.Event()
+tids = []
+def helper():
+    tids.append(threading.get_native_id()); ready.set(); done.wait()
+t = threading.Thread(target=helper); t.start(); ready.wait()
+garbage = [[]]; garbage[0].append(garbage)  # a cycle, unreachable once dropped
+del garbage
+notes = raise_helper_threads(7)
+freeze_heap()
+print(json.dumps({"notes": notes, "helper": os.sched_getscheduler(tids[0]),
+                  "helper_priority": os.sched_getparam(tids[0]).sched_priority,
+                  "main": os.sched_getscheduler(0), "fifo": os.SCHED_FIFO, "frozen": gc.get_freeze_count()}))
+done.set(); t.join()
+"""
+
+
+def test_helper_threads_are_raised_and_the_heap_frozen() -> None:
+    """In a process of its own (the test runner's threads stay as they are): every other thread goes to
+    SCHED_FIFO at the given priority, the calling thread is left alone, and the start-up heap is frozen."""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", HELPER_SCRIPT], capture_output=True, text=True, timeout=60,
+                         check=True)
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["main"] != r["fifo"]
+    assert r["frozen"] > 1000
+    if r["notes"]:  # not permitted here (no CAP_SYS_NICE): it says so instead
+        assert "not raised" in r["notes"][0]
+        pytest.skip(r["notes"][0])
+    assert r["helper"] == r["fifo"] and r["helper_priority"] == 7
