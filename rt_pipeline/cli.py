@@ -413,7 +413,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
                 raise UserError(f"--estimators: {k!r} is not known (known: {', '.join(KINDS)})")
         if args.mode != "lockstep":
             raise UserError("--estimators compares on lockstep recordings: use --mode lockstep")
-        text = compare(sets or list_experiments(), args.seeds, kinds, out, args.duration, progress=not args.quiet)
+        text = compare(sets or list_experiments(), args.seeds, kinds, out, args.duration, progress=not args.quiet,
+                       kc=args.kc)
         summary = out / "estimators.md"
         summary.write_text(text + "\n")
         print(text)
@@ -524,6 +525,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--estimators", default=None,
                    help="compare estimators on identical recordings: comma-separated from thesis, lmi, "
                         "noise_aware, scheduled, ekf")
+    p.add_argument("--kc", choices=("reestimated", "calibrated"), default="reestimated",
+                   help="with --estimators: the Kc every estimator uses; reestimated (default): by Eq. 2-15 from a "
+                        "calibration run of exp1_set1, for every set, as the thesis did; calibrated: the configured")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_reproduce)
 

@@ -199,12 +199,40 @@ def run_on_recording(rec, cfg: ExperimentConfig, kind: str) -> EstimatorRun:
 #: the judged seeds start here; nothing was tuned on emulated runs (the designs use the model and the sensor
 #: model only), and any future tuning must use seeds below this
 JUDGED_SEED0 = 100
+#: the seed of the calibration run whose recording gives the re-estimated Kc (kept apart from the judged seeds)
+CALIBRATION_SEED = 0
+KC_CHOICES = ("reestimated", "calibrated")
+
+
+def thesis_kc(out_dir, duration_s: float | None = None) -> tuple[np.ndarray, float]:
+    """The thesis's procedure (Section 5.1): Kc re-estimated by least squares (Eq. 2-15) from a lockstep run of
+    exp1_set1 (static point, seed ``CALIBRATION_SEED``), "used for the entire experiments". Returns (Kc, the pixel
+    residual RMS)."""
+    import dataclasses
+    from pathlib import Path
+
+    from rt_pipeline.config import load_config
+    from rt_pipeline.experiment import make_gains
+    from rt_pipeline.launch import run_lockstep
+    from rt_pipeline.reproduce import _with_duration, recovered_kc
+
+    cfg = _with_duration(load_config("exp1_set1"), duration_s)
+    cfg = dataclasses.replace(cfg, observer=dataclasses.replace(cfg.observer, estimator="uio"))
+    path = Path(out_dir) / f"exp1_set1_calibration_seed{CALIBRATION_SEED}.mcap"
+    run_lockstep(cfg, make_gains(cfg, find_max_beta=False).matrices, seed=CALIBRATION_SEED, recording=path)
+    try:
+        return recovered_kc(path)
+    finally:
+        path.unlink()
 
 
 def compare(sets: list[str], seeds: int, kinds: tuple[str, ...], out_dir, duration_s: float | None = None,
-            progress: bool = True) -> str:
+            progress: bool = True, kc: str = "reestimated") -> str:
     """Lockstep runs of each set (designed gains in the loop, every stream recorded), then each estimator on
-    each recording's measurements; a markdown table per set and axis beside the thesis, and a figure per set."""
+    each recording's measurements; a markdown table per set and axis beside the thesis, and a figure per set.
+
+    ``kc``: the Kc the workstation and every estimator use: ``reestimated`` (the thesis's procedure, as its
+    Tables 5-3/5-4 were made: ``thesis_kc``) or ``calibrated`` (the configured one)."""
     import dataclasses
     from pathlib import Path
 
@@ -214,14 +242,26 @@ def compare(sets: list[str], seeds: int, kinds: tuple[str, ...], out_dir, durati
     from rt_pipeline.launch import run_lockstep
     from rt_pipeline.reproduce import _Progress, _with_duration
 
+    if kc not in KC_CHOICES:
+        raise ValueError(f"kc must be one of {KC_CHOICES}, got {kc!r}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    K = None
+    if kc == "reestimated":
+        K, residual = thesis_kc(out_dir, duration_s)
+        kc_note = (f"Kc re-estimated by Eq. 2-15 from exp1_set1 (seed {CALIBRATION_SEED}, residual {residual:.3f} px), "
+                   f"used for every set as in the thesis: f = {K[0, 0]:.2f}, alpha f = {K[1, 1]:.2f}, "
+                   f"cx = {K[0, 2]:.2f}, cy = {K[1, 2]:.2f}.")
+    else:
+        kc_note = "Kc: the configured (calibrated) one."
     rows: dict[tuple[str, str], list[dict]] = {}
     curves: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
     notes: dict[tuple[str, str], str] = {}
     with _Progress(progress, len(sets) * seeds) as bar:
         for name in sets:
             cfg = _with_duration(load_config(name), duration_s)
+            if K is not None:
+                cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, K_c=tuple(map(tuple, K))))
             from rt_pipeline.experiment import make_gains
 
             gains = make_gains(cfg, find_max_beta=False)
@@ -247,7 +287,7 @@ def compare(sets: list[str], seeds: int, kinds: tuple[str, ...], out_dir, durati
                 path.unlink()
                 bar.advance()
     figures = {name: _figure(name, c, out_dir / f"{name}_estimators.png") for name, c in curves.items()}
-    return _markdown(sets, kinds, seeds, rows, notes, figures)
+    return _markdown(sets, kinds, seeds, rows, notes, figures, kc_note)
 
 
 def _figure(name: str, curves: dict, path):
@@ -272,12 +312,12 @@ def _figure(name: str, curves: dict, path):
     return path
 
 
-def _markdown(sets, kinds, seeds, rows, notes, figures) -> str:
+def _markdown(sets, kinds, seeds, rows, notes, figures, kc_note: str = "") -> str:
     from rt_pipeline.config import load_config
 
     lines = [f"# Estimators on identical recordings ({seeds} judged seeds from {JUDGED_SEED0}, lockstep)", "",
              "RMS over t >= settle (mm, mean +- spread over seeds); times to 5 cm and 2 cm (s, mean; nan: not "
-             "reached); median compute per frame (us).", ""]
+             "reached); median compute per frame (us).", "", kc_note, ""]
     for name in sets:
         thesis = load_config(name).thesis
         lines += [f"## {name}", "", "| estimator | x | y | z | to 5 cm | to 2 cm | us/frame |",

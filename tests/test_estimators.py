@@ -31,6 +31,7 @@ def test_reproduce_estimators_writes_a_table_and_a_figure(tmp_path):
     for kind in ("lmi", "scheduled", "ekf", "thesis (Tables 5-3/5-4)"):
         assert f"| {kind} |" in text
     assert (tmp_path / "exp1_set1_estimators.png").stat().st_size > 10_000
+    assert "Kc re-estimated by Eq. 2-15 from exp1_set1" in text  # the thesis's procedure, by default
     assert not list(tmp_path.glob("*.mcap"))  # recordings are not kept
 
 
