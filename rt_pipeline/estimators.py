@@ -5,9 +5,10 @@ Kinds (``observer.estimator`` in a config, or ``rtp reproduce --estimators``):
 * ``thesis``: the UIO with the set's printed K and Y;
 * ``lmi``: the UIO with gains from Eq. 3-23 (``rt_pipeline.core.lmi_design``, A nominal);
 * ``noise_aware``: the UIO with gains that minimise the H-infinity gain from pixel noise to the error for a
-  certified decay rate (``rt_pipeline.core.noise_aware``): the fastest rate whose depth noise from the pixel
-  noise (the sensor model's, through a Lyapunov equation at the set's nominal motion) stays within
-  ``NOISE_BUDGET_M``: a choice made on the model, not on emulated runs;
+  certified decay rate (``rt_pipeline.core.noise_aware``), at the rate whose predicted steady-state RMS is
+  smallest: the initial error decaying at the design's depth rate against the noise from the pixel noise (the
+  sensor model's, through a Lyapunov equation at the set's nominal motion), over the set's settle window
+  (``predicted_rms_m``): a choice made on the model, not on emulated runs;
 * ``scheduled``: the UIO with gains scheduled on the measured velocities over the set's motion box, one common
   Lyapunov matrix for every vertex (``rt_pipeline.core.scheduling``; quadratic stability under any variation of
   the velocities inside the box);
@@ -22,6 +23,7 @@ Every estimator has the UIO's interface: ``reset(t, y, x3_hat)``, ``update(t, y,
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,44 +64,100 @@ def _point(cfg: ExperimentConfig):
                                         cfg.camera_motion.angular_radps)
 
 
-#: the depth noise (m RMS, from the pixel noise alone, by the Lyapunov covariance) the noise-aware design may
-#: spend on speed: it takes the fastest certified decay rate whose noise stays within this
-NOISE_BUDGET_M = 0.01
 _NOISE_AWARE_CACHE: dict = {}
+#: the rate each noise-aware design chose and what the model predicted for it, per config (for the reports)
+NOISE_AWARE_CHOICES: dict = {}
+#: the decay rates the noise-aware choice considers (1/s)
+RATE_RANGE = (0.1, 3.0)
+
+
+def predicted_rms_m(alpha: float, noise_per_rate_m: float, depth_rate_per_rate: float, initial_error_m: float,
+                    settle_s: float, end_s: float) -> float:
+    """The steady-state RMS position error over [settle, end] the model predicts for a decay rate ``alpha``:
+    the initial error decaying at the depth rate r = ``depth_rate_per_rate`` alpha, e0 exp(-r t), mean-squared
+    over the window, plus the noise variance, the noise RMS growing as ``noise_per_rate_m`` alpha (the Lyapunov
+    covariance of the pixel noise is linear in the rate along the Pareto front: 52 mm per 1/s for exp2_set1,
+    8.6 for exp1_set1, within 3 % from 0.15 to 2.5 1/s)."""
+    r = depth_rate_per_rate * alpha
+    window = max(end_s - settle_s, 1e-9)
+    transient = initial_error_m ** 2 * (math.exp(-2 * r * settle_s) - math.exp(-2 * r * end_s)) / (2 * r * window)
+    return math.sqrt(transient + (noise_per_rate_m * alpha) ** 2)
+
+
+def _initial_error_m(cfg: ExperimentConfig) -> float:
+    """The position error the observer starts with: the true depth at t = 0 against ``observer.initial_depth_m``,
+    along the ray of the target's start (the scene's numbers, known before any run)."""
+    X0, Y0 = cfg.scene.target_start_in_camera_m
+    Z0 = cfg.scene.camera_height_m
+    return abs(Z0 - cfg.observer.initial_depth_m) * math.sqrt(1.0 + (X0 / Z0) ** 2 + (Y0 / Z0) ** 2)
 
 
 def _noise_aware_matrices(cfg: ExperimentConfig):
-    """Gains for the fastest decay rate within ``NOISE_BUDGET_M``. The noise grows about linearly with the rate
-    (the Pareto front), so one design at 0.5 1/s gives the rate to try; it is then lowered by 15 % steps until
-    the design's own noise is within the budget (two or three designs, a few seconds; cached per config)."""
+    """Gains for the decay rate whose predicted steady-state RMS (``predicted_rms_m``) is smallest: the trade-off
+    between speed of convergence and amplification of pixel noise, chosen on the model, not on emulated runs.
+
+    One design at 0.5 1/s gives the noise and the depth rate per unit rate; the predicted RMS over the set's
+    settle window picks the rate; a design there re-measures both (a secant through the two designs) and the
+    rate is picked again, and designed once more if it moved by more than 10 %. Two or three designs, a few
+    seconds; cached per config."""
     from rt_pipeline.core.noise_aware import NoiseAwareOptions, NoiseModel, design_noise_aware
 
-    key = (repr(cfg.observer), repr(cfg.camera), repr(cfg.scene), repr(cfg.camera_motion))
+    key = (repr(cfg.observer), repr(cfg.camera), repr(cfg.scene), repr(cfg.camera_motion), repr(cfg.experiment))
     if key in _NOISE_AWARE_CACHE:
         return _NOISE_AWARE_CACHE[key]
     point, beta = _point(cfg), float(cfg.observer.beta)
     noise = NoiseModel(cfg.camera.pixel_noise_px, cfg.camera.K_c, 1.0 / cfg.camera.frame_rate_hz)
+    e0, settle, end = _initial_error_m(cfg), cfg.experiment.settle_s, cfg.experiment.duration_s
+    alphas = np.geomspace(*RATE_RANGE, 400)
 
     def design(alpha: float):
         options = NoiseAwareOptions(decay_rate=alpha, beta=beta, noise=noise, search_points=7, refine_iterations=6)
         return design_noise_aware(cfg.observer.D, point, options)
 
+    def pick(noise_per_rate: float, depth_per_rate: float) -> float:
+        pred = [predicted_rms_m(a, noise_per_rate, depth_per_rate, e0, settle, end) for a in alphas]
+        return float(alphas[int(np.argmin(pred))])
+
+    def slopes(d, alpha: float) -> tuple[float, float]:
+        return float(np.linalg.norm(d.rms_position_m)) / alpha, d.depth_rate / alpha
+
     probe = design(0.5)
     if not probe.feasible:
         raise EstimatorUnavailableError(f"noise-aware design at 0.5 1/s: {probe.reason}")
-    alpha = min(3.0, 0.5 * NOISE_BUDGET_M / max(probe.rms_position_m[2], 1e-9))
-    best = probe if probe.rms_position_m[2] <= NOISE_BUDGET_M else None
-    for _ in range(12):
+    designs = {0.5: probe}
+    alpha = pick(*slopes(probe, 0.5))
+    for _ in range(2):
         trial = design(alpha)
-        if trial.feasible and trial.rms_position_m[2] <= NOISE_BUDGET_M:
-            best = trial if best is None or trial.certified_error_rate > best.certified_error_rate else best
+        while not trial.feasible and alpha > RATE_RANGE[0]:
+            alpha *= 0.85
+            trial = design(alpha)
+        if not trial.feasible:
             break
-        alpha *= 0.85
-    if best is None:
-        raise EstimatorUnavailableError(f"noise-aware design: no decay rate keeps the depth noise within "
-                                        f"{NOISE_BUDGET_M * 1000:g} mm at beta = {beta:g}")
+        designs[alpha] = trial
+        (a1, d1), (a2, d2) = sorted(designs.items())[:1] + sorted(designs.items())[-1:]
+        if a1 == a2:
+            break
+        n1, n2 = np.linalg.norm(d1.rms_position_m), np.linalg.norm(d2.rms_position_m)
+        again = pick(float((n2 - n1) / (a2 - a1)), float((d2.depth_rate - d1.depth_rate) / (a2 - a1)))
+        if abs(again - alpha) <= 0.1 * alpha:
+            break
+        alpha = again
+    best_alpha = min(designs, key=lambda a: predicted_rms_m(a, *slopes(designs[a], a), e0, settle, end))
+    best = designs[best_alpha]
+    NOISE_AWARE_CHOICES[key] = {"decay_rate": best_alpha, "depth_rate": best.depth_rate,
+                                "noise_m": float(np.linalg.norm(best.rms_position_m)),
+                                "predicted_rms_m": predicted_rms_m(best_alpha, *slopes(best, best_alpha), e0, settle,
+                                                                   end),
+                                "initial_error_m": e0, "designs": len(designs)}
     _NOISE_AWARE_CACHE[key] = best.matrices
     return best.matrices
+
+
+def noise_aware_choice(cfg: ExperimentConfig) -> dict:
+    """What ``_noise_aware_matrices`` chose for this config (designing it if needed)."""
+    _noise_aware_matrices(cfg)
+    key = (repr(cfg.observer), repr(cfg.camera), repr(cfg.scene), repr(cfg.camera_motion), repr(cfg.experiment))
+    return NOISE_AWARE_CHOICES[key]
 
 
 def _scheduled(cfg: ExperimentConfig):

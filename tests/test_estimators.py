@@ -3,6 +3,7 @@ from the config alone, and an estimator that cannot be built for a set says why 
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from rt_pipeline.cli import main
@@ -59,3 +60,35 @@ def test_gains_asked_for_by_name_mean_the_uio_with_them():
     assert (cfg.observer.estimator, cfg.observer.gains) == ("uio", "thesis")
     default = _load_with_overrides(argparse.Namespace(config="exp1_set1", duration=None, gains=None))
     assert default.observer.estimator == "noise_aware"
+
+
+def test_predicted_rms_is_the_windowed_transient_plus_the_noise():
+    from rt_pipeline.estimators import predicted_rms_m
+
+    e0, settle, end, k_noise, k_depth = 0.6, 3.0, 9.0, 0.05, 2.0
+    for alpha in (0.2, 0.5, 1.3):
+        t = np.linspace(settle, end, 200_001)
+        transient = np.mean((e0 * np.exp(-k_depth * alpha * t)) ** 2)  # the mean square over the window
+        expected = np.sqrt(transient + (k_noise * alpha) ** 2)
+        assert predicted_rms_m(alpha, k_noise, k_depth, e0, settle, end) == pytest.approx(expected, rel=1e-4)
+    assert predicted_rms_m(0.7, 0.03, 2.0, 0.0, settle, end) == pytest.approx(0.021)  # no initial error: noise
+    # the trade-off has one interior minimum: slow rates leave the transient, fast ones amplify the noise
+    alphas = np.geomspace(0.05, 5.0, 300)
+    pred = np.array([predicted_rms_m(a, k_noise, k_depth, e0, settle, end) for a in alphas])
+    i = int(np.argmin(pred))
+    assert 0 < i < len(alphas) - 1
+    assert np.all(np.diff(pred[: i + 1]) <= 0) and np.all(np.diff(pred[i:]) >= 0)
+
+
+def test_the_noise_aware_rate_minimises_the_predicted_rms():
+    from rt_pipeline.estimators import noise_aware_choice, predicted_rms_m
+
+    cfg = load_config("exp2_set1")
+    c = noise_aware_choice(cfg)
+    a = c["decay_rate"]
+    slopes = (c["noise_m"] / a, c["depth_rate"] / a)
+    best = c["predicted_rms_m"]
+    assert best == pytest.approx(predicted_rms_m(a, *slopes, c["initial_error_m"], 3.0, 9.0))
+    for other in (0.5 * a, 2.0 * a):  # on the model the design measured, the rate is the minimum
+        assert predicted_rms_m(other, *slopes, c["initial_error_m"], 3.0, 9.0) > best
+    assert c["initial_error_m"] == pytest.approx(0.6, abs=0.05)  # 0.8 m true depth against the 1.4 m guess
