@@ -303,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
         # wake just after the exposure ends, then wait (briefly) for the pose at its end to arrive
         device.start_time_ns = round(device.sensor.exposure_s * 1e9 / 2) + 300_000
         device.pose_wait_s = 0.010
-        return run_realtime(device, session, args.fifo)
+        return run_realtime(device, session, args.fifo, trim_memory_every_s=1.0)  # RSS = what is in use
     finally:
         session.close()
 

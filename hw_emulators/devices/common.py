@@ -32,6 +32,7 @@ from rt_pipeline.rt.periodic import (
     freeze_heap,
     health_message,
     raise_helper_threads,
+    release_free_memory,
 )
 from rt_pipeline.rt.stats import LoopStats
 from rt_pipeline.wire import keys
@@ -66,7 +67,8 @@ def read_config(path: str) -> dict:
 
 
 def run_realtime(component: DeviceComponent, session, fifo_priority: int | None = None,
-                 extra_step: Callable[[int], None] | None = None, peer_stale_s: float = 0.5) -> int:
+                 extra_step: Callable[[int], None] | None = None, peer_stale_s: float = 0.5,
+                 trim_memory_every_s: float = 0.0) -> int:
     """Steps 2 and 3 of the module docstring; returns the process's exit status.
 
     The launcher sends a heartbeat at 10 Hz; a component with ``begin_controlled_stop(t_s)`` (the robots) that
@@ -94,6 +96,7 @@ def run_realtime(component: DeviceComponent, session, fifo_priority: int | None 
         time.sleep(0.1)
     loop = PeriodicLoop(LoopOptions(period_ns=component.period_ns), clock, start_ns=start_ns)
     health_every = max(1, 100_000_000 // component.period_ns)  # 10 Hz: the launcher's hang watch
+    trim_every = max(1, round(trim_memory_every_s * 1e9 / component.period_ns)) if trim_memory_every_s > 0 else 0
     end_ns = t0_ns + component.end_time_ns
 
     peer = {"last_ns": clock.now_ns(), "held": False}
@@ -104,6 +107,8 @@ def run_realtime(component: DeviceComponent, session, fifo_priority: int | None 
         component.step(deadline - t0_ns)
         if extra_step is not None:
             extra_step(deadline - t0_ns)
+        if trim_every and loop.stats.ticks % trim_every == trim_every - 1:
+            release_free_memory()
         if loop.stats.ticks % health_every == 0:
             health.put(health_message(loop.stats, seq, deadline, HELD if peer["held"] else RUNNING).encode())
             seq += 1

@@ -101,6 +101,24 @@ def freeze_heap() -> None:
     gc.freeze()
 
 
+_LIBC = None
+
+
+def release_free_memory() -> bool:
+    """Hand the allocator's free pages back to the system (glibc ``malloc_trim(0)``); False where there is none.
+
+    glibc keeps freed memory in its heaps, and after a burst (a stall's backlog, a resized frame) a process's RSS
+    stays at its high-water mark, which a leak check cannot tell from a leak. A loop with time to spare (the
+    camera, between frames) calls this every second or so; it takes well under a millisecond."""
+    global _LIBC
+    try:
+        if _LIBC is None:
+            _LIBC = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        return bool(_LIBC.malloc_trim(0) >= 0)
+    except (OSError, AttributeError):
+        return False
+
+
 class PeriodicLoop:
     """Built once; ``wait()`` blocks until the next deadline and returns it; ``done(compute_start_ns)`` closes a
     tick. ``run(step, should_stop)`` is the usual driver: ``step(deadline_ns)`` is called once per period."""

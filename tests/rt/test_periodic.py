@@ -149,3 +149,32 @@ def test_helper_threads_are_raised_and_the_heap_frozen() -> None:
         assert "not raised" in r["notes"][0]
         pytest.skip(r["notes"][0])
     assert r["helper"] == r["fifo"] and r["helper_priority"] == 7
+
+
+TRIM_SCRIPT = r"""
+import json
+import numpy as np
+from rt_pipeline.rt.periodic import release_free_memory
+def rss_mb():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmRSS"):
+            return int(line.split()[1]) / 1024
+blocks = [np.ones(12_000) for _ in range(2_000)]  # 96 kB each: from the heap, below the mmap threshold
+keep = blocks[::50]  # what stays alive pins the heap: freed memory is not handed back by itself
+del blocks
+before = rss_mb()
+ok = release_free_memory()
+print(json.dumps({"ok": ok, "before": before, "after": rss_mb(), "kept": len(keep)}))
+"""
+
+
+def test_release_free_memory_hands_a_fragmented_heap_back() -> None:
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", TRIM_SCRIPT], capture_output=True, text=True, timeout=60, check=True)
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    if not r["ok"]:
+        pytest.skip("no malloc_trim here (not glibc)")
+    assert r["before"] - r["after"] > 100  # of the 188 MB freed, most goes back to the system
