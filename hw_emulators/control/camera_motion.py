@@ -7,7 +7,8 @@ An experiment prescribes the camera's twist u(t) = [v_c, omega] in the camera fr
    found by damped Newton iterations on the tool twist (``solve_pose``);
 2. over [0, duration] the joints follow Eq. 4-6: qd = J^-1 [v_6; omega] with v_6 = v_tool - omega x
    (P_tool - P_6), the twist rotated into the world frame (v = R v_c, omega_w = R omega), integrated with the
-   explicit midpoint rule;
+   two-step Adams-Bashforth rule (explicit midpoint for the first step), one compiled Jacobian solve per sample
+   (``puma560.joint_rate_for_camera_twist``);
 3. a jerk-limited pre-roll (ruckig, position interface) brings the arm from rest to exactly (q0, qd(0),
    qdd(0)) at t = 0, and a post-roll (ruckig, velocity interface) brings it back to rest after the run, so the
    PID is never kicked and the measured window sees the profile itself, not a ramp.

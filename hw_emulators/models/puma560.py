@@ -134,30 +134,26 @@ Other tables of the same arm (both tested in ``tests/hw_emulators/test_puma560.p
   by pi about z (``F_FROM_CORKE_BASE``); the joint-6 frames then coincide and the wrist centres agree to the
   length differences (about 2 mm).
 
-Algorithms and cost (measured on this 2-vCPU machine, Python 3.11, plain floats; see the benchmark)
-----------------------------------------------------------------------------------------------------
+Algorithms and cost (measured on this 2-vCPU machine, Python 3.11; see the benchmark)
+------------------------------------------------------------------------------------
 * Inverse dynamics: recursive Newton-Euler in the link frames (Craig's outward/inward iterations, moments
   about the link-frame origins).
 * Forward dynamics: composite-rigid-body algorithm (CRBA) for the mass matrix, one Newton-Euler pass with
   qdd = 0 for the bias (Coriolis, centrifugal, gravity), friction, and a hand-written 6x6 Cholesky solve,
-  sharing the joint sines and cosines. Measured (medians of 3000 calls in a tight loop; the ranges are
-  between runs, the VM's speed varies with the load on the other core): RNE bias 16-25 us, CRBA 21-33 us,
-  Cholesky factor + solve 3-5 us unrolled (12-20 us written with loops), whole ``forward_dynamics_floats``
-  47-70 us; a mass matrix from six RNE calls would cost 6 x (16-25) us before the solve.
-  CRBA was chosen over the articulated-body algorithm (ABA, O(n)) because at n = 6 the O(n^2) part is small
-  (15 column propagations of 3-vectors), CRBA works with 3x3 inertias and 3-vectors where ABA needs 6x6
-  articulated inertias and their congruence transforms per link (several hundred multiply-adds each, all
-  interpreted bytecode in CPython), and CRBA yields M, which the kinetic energy, ``mass_matrix`` and the
-  plant's implicit friction (M + dt D) need anyway. ABA was not implemented, so this is a cost estimate, not
-  a measurement of ABA.
+  sharing the joint sines and cosines. CRBA was chosen over the articulated-body algorithm (ABA, O(n)) because
+  at n = 6 the O(n^2) part is small (15 column propagations of 3-vectors), CRBA works with 3x3 inertias and
+  3-vectors where ABA needs 6x6 articulated inertias per link, and CRBA yields M, which the kinetic energy,
+  ``mass_matrix`` and the plant's implicit friction (M + dt D) need anyway.
 * Integrator of ``Puma560Plant`` (leapfrog with a predicted mid-step velocity, one forward-dynamics call per
-  tick): see its docstring. One plant step costs 62-105 us (friction on); the whole workstation tick of
-  ``benchmarks/bench_puma.py`` (encoders, velocity estimate, PID with gravity feedforward, plant) 85-165 us.
+  tick): see its docstring.
 
-Everything called per tick (``Puma560Plant.step``, the ``*_floats`` methods, ``camera_state_floats``) is plain
-Python floats on tuples; the public kinematics functions take and return numpy arrays. The kinematics functions
-always use Table 4-1; ``Puma560Parameters``' lengths only enter the dynamics. Pure module: no I/O, no clock, no
-threads.
+Everything called per tick is a kernel (``_kernel``): scalar code on floats, compiled by numba in nopython mode
+(cached on disk; ``load_kernels`` loads them before a loop starts), with the Python original as ``py_func``
+(the tests run both and compare). Compiled, per call: ``forward_dynamics_floats`` 3.3 us (47-70 us as Python),
+one plant step 3.3 us, ``gravity_floats`` 1.0 us (8 us), ``camera_pose_floats`` 1.1 us (14 us),
+``camera_state_floats`` 1.5 us (17 us). The public kinematics functions take and return numpy arrays. The
+kinematics functions always use Table 4-1; ``Puma560Parameters``' lengths only enter the dynamics. Pure module:
+no I/O, no clock, no threads.
 """
 
 from __future__ import annotations
@@ -1170,9 +1166,10 @@ class Puma560Plant:
     Measured energy error over 10 s of free motion (tau = 0, no friction, motor inertia on, dt = 1 ms, from a
     tilted pose with all joints moving, up to 4.5 rad/s; ``test_energy_is_conserved_in_free_motion``), relative
     to the initial kinetic energy plus the potential energy above its minimum (65.7 J): leapfrog max 1.6e-6,
-    semi-implicit Euler max 1.7e-3 (over the 0.1 % budget). Cost: one forward dynamics per tick (62-105 us).
+    semi-implicit Euler max 1.7e-3 (over the 0.1 % budget). Cost: one forward dynamics per tick (3.3 us).
 
-    Counters: ``ticks``, ``last_step_ns``, ``max_step_ns`` (``time.perf_counter_ns``). No numpy in ``step``.
+    Counters: ``ticks``, ``last_step_ns``, ``max_step_ns`` (``time.perf_counter_ns``). ``step`` is one compiled
+    kernel (``_plant_step_kernel``).
     """
 
     def __init__(self, params: Puma560Parameters | None = None, dt: float = 1e-3,
