@@ -389,7 +389,7 @@ def _markdown(sets, kinds, seeds, rows, notes, figures, kc_note: str = "") -> st
                 lines.append(f"| {kind} | {notes.get((name, kind), 'not run')} | | | | | |")
                 continue
             rms = np.array([r["rms"] for r in rs], dtype=float) * 1000
-            cells = [f"{np.nanmean(rms[:, i]):.1f} +- {np.nanstd(rms[:, i]):.1f}" for i in range(3)]
+            cells = [f"{np.nanmean(rms[:, i]):.2f} +- {np.nanstd(rms[:, i]):.2f}" for i in range(3)]
             t5 = np.nanmean([r["t5"] for r in rs]) if any(np.isfinite(r["t5"]) for r in rs) else float("nan")
             t2 = np.nanmean([r["t2"] for r in rs]) if any(np.isfinite(r["t2"]) for r in rs) else float("nan")
             us = np.nanmedian([r["us"] for r in rs])
