@@ -92,6 +92,11 @@ def _initial_error_m(cfg: ExperimentConfig) -> float:
     return abs(Z0 - cfg.observer.initial_depth_m) * math.sqrt(1.0 + (X0 / Z0) ** 2 + (Y0 / Z0) ** 2)
 
 
+def _design_key(cfg: ExperimentConfig) -> tuple[str, ...]:
+    """What a noise-aware design depends on (the cache key)."""
+    return (repr(cfg.observer), repr(cfg.camera), repr(cfg.scene), repr(cfg.camera_motion), repr(cfg.experiment))
+
+
 def _noise_aware_matrices(cfg: ExperimentConfig):
     """Gains for the decay rate whose predicted steady-state RMS (``predicted_rms_m``) is smallest: the trade-off
     between speed of convergence and amplification of pixel noise, chosen on the model, not on emulated runs.
@@ -102,7 +107,7 @@ def _noise_aware_matrices(cfg: ExperimentConfig):
     seconds; cached per config."""
     from rt_pipeline.core.noise_aware import NoiseAwareOptions, NoiseModel, design_noise_aware
 
-    key = (repr(cfg.observer), repr(cfg.camera), repr(cfg.scene), repr(cfg.camera_motion), repr(cfg.experiment))
+    key = _design_key(cfg)
     if key in _NOISE_AWARE_CACHE:
         return _NOISE_AWARE_CACHE[key]
     point, beta = _point(cfg), float(cfg.observer.beta)
@@ -134,9 +139,10 @@ def _noise_aware_matrices(cfg: ExperimentConfig):
         if not trial.feasible:
             break
         designs[alpha] = trial
-        (a1, d1), (a2, d2) = sorted(designs.items())[:1] + sorted(designs.items())[-1:]
+        a1, a2 = min(designs), max(designs)  # the secant through the slowest and the fastest design so far
         if a1 == a2:
             break
+        d1, d2 = designs[a1], designs[a2]
         n1, n2 = np.linalg.norm(d1.rms_position_m), np.linalg.norm(d2.rms_position_m)
         again = pick(float((n2 - n1) / (a2 - a1)), float((d2.depth_rate - d1.depth_rate) / (a2 - a1)))
         if abs(again - alpha) <= 0.1 * alpha:
@@ -156,7 +162,7 @@ def _noise_aware_matrices(cfg: ExperimentConfig):
 def noise_aware_choice(cfg: ExperimentConfig) -> dict:
     """What ``_noise_aware_matrices`` chose for this config (designing it if needed)."""
     _noise_aware_matrices(cfg)
-    key = (repr(cfg.observer), repr(cfg.camera), repr(cfg.scene), repr(cfg.camera_motion), repr(cfg.experiment))
+    key = _design_key(cfg)
     return NOISE_AWARE_CHOICES[key]
 
 
