@@ -871,6 +871,19 @@ def _rne_kernel(model, c, s, qd, qdd, gravity):
 
 
 @_kernel
+def _force_to_parent(lk, ci, si, fx, fy, fz, nx, ny, nz):
+    """A force f and a moment n given in joint frame i+1, expressed in frame i: both rotated by
+    R = Rx(alpha) Rz(theta) (link row ``lk``, joint cosine and sine ``ci``, ``si``), the moment moved to frame
+    i's origin, n + p x (R f), p the origin of frame i+1 in frame i."""
+    ca, sa, px, py, pz = lk[0], lk[1], lk[2], lk[3], lk[4]
+    t = si * fx + ci * fy
+    fx, fy, fz = ci * fx - si * fy, ca * t - sa * fz, sa * t + ca * fz
+    t = si * nx + ci * ny
+    nx, ny, nz = ci * nx - si * ny, ca * t - sa * nz, sa * t + ca * nz
+    return fx, fy, fz, nx + py * fz - pz * fy, ny + pz * fx - px * fz, nz + px * fy - py * fx
+
+
+@_kernel
 def _backward_forces(model, c, s, forces):
     """The inward pass of Newton-Euler: sum the link forces and moments (rows of ``forces``) from the hand to
     the base, each carried into its parent frame (R v = Rx(alpha) Rz(theta) v, moment shifted by the joint
@@ -879,14 +892,7 @@ def _backward_forces(model, c, s, forces):
     fx = fy = fz = nx = ny = nz = 0.0
     for i in range(5, -1, -1):
         if i < 5:
-            lk = model[i + 1]
-            ca, sa, px, py, pz = lk[0], lk[1], lk[2], lk[3], lk[4]
-            ci, si = c[i + 1], s[i + 1]
-            t = si * fx + ci * fy
-            fx, fy, fz = ci * fx - si * fy, ca * t - sa * fz, sa * t + ca * fz
-            t = si * nx + ci * ny
-            nx, ny, nz = ci * nx - si * ny, ca * t - sa * nz, sa * t + ca * nz
-            nx, ny, nz = nx + py * fz - pz * fy, ny + pz * fx - px * fz, nz + px * fy - py * fx
+            fx, fy, fz, nx, ny, nz = _force_to_parent(model[i + 1], c[i + 1], s[i + 1], fx, fy, fz, nx, ny, nz)
         lf = forces[i]
         fx, fy, fz = fx + lf[0], fy + lf[1], fz + lf[2]
         nx, ny, nz = nx + lf[3], ny + lf[4], nz + lf[5]
@@ -947,14 +953,7 @@ def _crba_kernel(model, c, s):
         nx, ny, nz = cxz, cyz, czz
         mm[j, j] = nz
         for i in range(j - 1, -1, -1):
-            lk = model[i + 1]
-            ca, sa, px, py, pz = lk[0], lk[1], lk[2], lk[3], lk[4]
-            ci, si = c[i + 1], s[i + 1]
-            t = si * fx + ci * fy
-            fx, fy, fz = ci * fx - si * fy, ca * t - sa * fz, sa * t + ca * fz
-            t = si * nx + ci * ny
-            nx, ny, nz = ci * nx - si * ny, ca * t - sa * nz, sa * t + ca * nz
-            nx, ny, nz = nx + py * fz - pz * fy, ny + pz * fx - px * fz, nz + px * fy - py * fx
+            fx, fy, fz, nx, ny, nz = _force_to_parent(model[i + 1], c[i + 1], s[i + 1], fx, fy, fz, nx, ny, nz)
             mm[i, j] = nz
             mm[j, i] = nz
     return mm

@@ -475,8 +475,9 @@ def test_friction_only_dissipates_and_stays_stable() -> None:
 
 
 KERNELS = ("_frames_kernel", "_tool_pose_kernel", "_camera_pose_kernel", "_camera_state_kernel",
-           "_joint_rate_kernel", "_cos_sin", "_rne_kernel", "_backward_forces", "_crba_kernel", "_friction_kernel",
-           "_gravity_kernel", "_tuple6", "_forward_dynamics_kernel", "_plant_step_kernel", "_cholesky_solve6")
+           "_joint_rate_kernel", "_cos_sin", "_rne_kernel", "_force_to_parent", "_backward_forces", "_crba_kernel",
+           "_friction_kernel", "_gravity_kernel", "_tuple6", "_forward_dynamics_kernel", "_plant_step_kernel",
+           "_cholesky_solve6")
 
 
 def test_per_tick_code_is_compiled() -> None:
