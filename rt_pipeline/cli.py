@@ -390,6 +390,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_summary(text: str, path: Path) -> int:
+    """Write a markdown summary, print it and where it is; exit status 0."""
+    path.write_text(text + "\n")
+    print(text)
+    print(f"summary: {path}")
+    return 0
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from rt_pipeline.config import list_experiments
     from rt_pipeline.reproduce import reproduce
@@ -415,18 +423,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             raise UserError("--estimators compares on lockstep recordings: use --mode lockstep")
         text = compare(sets or list_experiments(), args.seeds, kinds, out, args.duration, progress=not args.quiet,
                        kc=args.kc)
-        summary = out / "estimators.md"
-        summary.write_text(text + "\n")
-        print(text)
-        print(f"summary: {summary}")
-        return 0
+        return _print_summary(text, out / "estimators.md")
     text = reproduce(sets, args.seeds, gains, out, args.mode, args.duration, progress=not args.quiet,
                      keep_recordings=args.keep_recordings)
-    summary = out / "summary.md"
-    summary.write_text(text + "\n")
-    print(text)
-    print(f"summary: {summary}")
-    return 0
+    return _print_summary(text, out / "summary.md")
 
 
 def cmd_list(args: argparse.Namespace) -> int:

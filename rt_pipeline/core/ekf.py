@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rt_pipeline.core.uio import ObserverStatus, VelocityInput, refuse_update, velocity_function
+from rt_pipeline.core.uio import ObserverStatus, VelocityInput, position_of, refuse_update, velocity_function
 
 Array = NDArray[np.float64]
 
@@ -384,11 +384,8 @@ class ExtendedKalmanFilter:
     # -- read-out -------------------------------------------------------------------------------------
     @property
     def position(self) -> tuple[float, float, float]:
-        """Estimated camera-frame position [X, Y, Z] = [x1/x3, x2/x3, 1/x3] (NaN when x3 <= 0)."""
-        x1, x2, x3 = self.x_hat
-        if not x3 > 0.0:
-            return (math.nan, math.nan, math.nan)
-        return (x1 / x3, x2 / x3, 1.0 / x3)
+        """Estimated camera-frame position (``uio.position_of``)."""
+        return position_of(self.x_hat)
 
     @property
     def covariance(self) -> Array:

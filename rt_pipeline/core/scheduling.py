@@ -44,7 +44,7 @@ import itertools
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from enum import IntEnum
 
 import cvxpy as cp
@@ -52,7 +52,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rt_pipeline.core.lmi_design import (
-    SOLVERS,
     DesignOptions,
     lmi_block,
     lyapunov_q,
@@ -152,7 +151,7 @@ class PolytopeInfeasibleError(Exception):
 
 
 @dataclass(frozen=True)
-class PolytopeOptions:
+class PolytopeOptions(DesignOptions):
     """Options of the polytopic design: the LMI of Eq. 3-23 as ``lmi_design.DesignOptions`` plus the model.
 
     common_gain: one K for all vertices (then N(u) is affine in u) instead of vertex gains.
@@ -160,20 +159,13 @@ class PolytopeOptions:
     v_cz, omega_x or omega_y vary).
     """
 
-    beta: float
-    uub: bool = False
-    decay_rate: float = 0.0
-    margin: float = 1e-6
-    p_min: float = 1e-6
-    solvers: tuple[str, ...] = SOLVERS
-    check_tol: float = 1e-9
     common_gain: bool = False
     a_model: str = "jacobian"
     x_nominal: tuple[float, float, float] = (0.0, 0.0, 1.25)
     diagnose: bool = True
 
     def __post_init__(self) -> None:
-        DesignOptions(self.beta, self.uub, self.decay_rate, self.margin, self.p_min, self.solvers, self.check_tol)
+        super().__post_init__()
         if self.a_model not in MODEL_COMPONENTS:
             raise ValueError(f"a_model must be one of {tuple(MODEL_COMPONENTS)}, got {self.a_model!r}")
         if len(self.x_nominal) != 3 or not self.x_nominal[2] > 0.0:
@@ -181,8 +173,8 @@ class PolytopeOptions:
 
     @property
     def design_options(self) -> DesignOptions:
-        return DesignOptions(self.beta, self.uub, self.decay_rate, self.margin, self.p_min, self.solvers,
-                             self.check_tol)
+        """The options of a single (vertex) design, without the polytope's own fields."""
+        return DesignOptions(**{f.name: getattr(self, f.name) for f in fields(DesignOptions)})
 
 
 @dataclass(frozen=True)

@@ -45,6 +45,15 @@ def refuse_update(initialised: bool, t_prev: float, t: float, y: Sequence[float]
     return None
 
 
+def position_of(x: Sequence[float]) -> tuple[float, float, float]:
+    """Camera-frame position [X, Y, Z] = [x1/x3, x2/x3, 1/x3] of a state estimate (Eq. 2-8), plain floats; NaN
+    when x3 <= 0 (the per-frame form of ``perspective.position_from_state``)."""
+    x1, x2, x3 = x[0], x[1], x[2]
+    if not x3 > 0.0:
+        return (math.nan, math.nan, math.nan)
+    return (x1 / x3, x2 / x3, 1.0 / x3)
+
+
 def velocity_function(velocity: VelocityInput):
     """The camera twist as a function of time: ``velocity`` itself, or a constant one."""
     return velocity if callable(velocity) else (lambda _t, _u=velocity: _u)
@@ -207,8 +216,5 @@ class UnknownInputObserver:
 
     @property
     def position(self) -> tuple[float, float, float]:
-        """Estimated camera-frame position [X, Y, Z] = [x1/x3, x2/x3, 1/x3] (NaN when x3 <= 0)."""
-        x1, x2, x3 = self.x_hat
-        if not x3 > 0.0:
-            return (math.nan, math.nan, math.nan)
-        return (x1 / x3, x2 / x3, 1.0 / x3)
+        """Estimated camera-frame position (``position_of``)."""
+        return position_of(self.x_hat)
