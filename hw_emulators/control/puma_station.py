@@ -68,17 +68,19 @@ class PumaStation(StationBook):
     def update(self, t: float) -> None:
         """One control tick at time t (s, the plan's clock: 0 is the start of the measured run).
 
-        After missed control periods the plant takes one step per period with the torque held (``StationBook``).
+        After missed control periods the plant first takes one step per missed period with the last torque held
+        (``StationBook``), and the velocity estimates difference over the periods that passed.
         """
         start = time.perf_counter_ns()
         q_d, qd_d, _ = self.plan.sample(t)
         if self._stop is not None:
             q_d, qd_d = self._stop_setpoint(t)
+        periods = self._catch_up(t)
         q_m = self.encoders.read(self.plant.q)
-        qd_m = self.control_velocity.update(q_m)
-        self.qd_sent = self.sent_velocity.update(q_m)
+        qd_m = self.control_velocity.update(q_m, periods)
+        self.qd_sent = self.sent_velocity.update(q_m, periods)
         tau = self.controller.update(q_d, qd_d, q_m, qd_m)
-        self._advance_plant(t, tau)
+        self._apply(tau)
         self.q_measured, self.qd_measured = q_m, qd_m
         self._close_tick(q_d, q_m, start)
 

@@ -22,6 +22,7 @@ class StationBook:
         self.last_update_ns = 0
         self.max_update_ns = 0
         self._last_t: float | None = None
+        self._held_torque: Sequence[float] = ()
         self.held_steps = 0
         self.stopping_since: float | None = None  # set by begin_stop: the arm is being brought to rest
         self._stop: tuple[float, tuple[float, ...], tuple[float, ...], tuple[float, ...]] | None = None
@@ -51,14 +52,23 @@ class StationBook:
                 qd.append(vi * (1.0 - tau / T))
         return tuple(q), tuple(qd)
 
-    def _advance_plant(self, t: float, tau: Sequence[float]) -> None:
-        """The plant is physics: it advances by the time that really passed since the last tick, one step per
-        period with the torque held, as a drive's DAC holds its last output while the controller is late."""
-        steps = 1 if self._last_t is None else min(max(1, round((t - self._last_t) / self._dt)), MAX_HELD_STEPS)
+    def _catch_up(self, t: float) -> int:
+        """The plant is physics: before the encoders are read at t, it advances through the control periods
+        missed since the last tick with the last torque held, as a drive's DAC holds its output while the
+        controller is late. Returns the periods since the last read (1 on time), so that velocity estimates
+        difference over the time that really passed."""
+        periods = 1 if self._last_t is None else min(max(1, round((t - self._last_t) / self._dt)),
+                                                     MAX_HELD_STEPS)
         self._last_t = t
-        for _ in range(steps):
-            self.plant.step(tau)
-        self.held_steps += steps - 1
+        for _ in range(periods - 1):
+            self.plant.step(self._held_torque)
+        self.held_steps += periods - 1
+        return periods
+
+    def _apply(self, tau: Sequence[float]) -> None:
+        """This period's torque: one plant step, and held through any periods missed after it."""
+        self._held_torque = tau
+        self.plant.step(tau)
 
     def _close_tick(self, q_d: Sequence[float], q_m: Sequence[float], start_ns: int) -> None:
         sq = 0.0

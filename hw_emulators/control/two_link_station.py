@@ -48,9 +48,10 @@ class TwoLinkStation(StationBook):
         q_d, qd_d, _ = self.trajectory.sample(t)
         if self._stop is not None:
             q_d, qd_d = self._stop_setpoint(t)
+        self._catch_up(t)
         q_m = self.encoder.measure(self.plant.q)
         tau = self.controller.update(q_d, qd_d, q_m)
-        self._advance_plant(t, tau)
+        self._apply(tau)
         self.q_measured = q_m
         self._close_tick(q_d, q_m, start)
 

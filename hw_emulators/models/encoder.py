@@ -37,6 +37,8 @@ angle, smoothed by a first-order low-pass filter (``BackwardDifferenceVelocity``
 (the exact discretisation of 1 / (1 + s / (2 pi f_c)) for a held input). At 1 kHz one count of joint 1 is a
 0.1 rad/s step of the raw difference; the filter trades that quantisation noise against phase lag (at 50 Hz
 cut-off: a = 0.27; delay at low frequency 3.2 ms for the filter plus half a tick for the difference).
+When the host makes the emulator miss ticks, the next update spans n periods: dt becomes n dt in both lines
+(the real elapsed time; differencing over the nominal dt would scale that sample's velocity by n).
 
 Plain Python floats on tuples (per-tick code); pure module.
 """
@@ -143,7 +145,9 @@ class BackwardDifferenceVelocity:
     def velocity(self) -> tuple[float, ...]:
         return self._v
 
-    def update(self, q_measured: float | Sequence[float]) -> float | tuple[float, ...]:
+    def update(self, q_measured: float | Sequence[float], periods: int = 1) -> float | tuple[float, ...]:
+        """``periods``: sample periods since the last update (> 1 after missed ones): the difference is over
+        ``periods * dt`` and the filter's gain is that of the longer step."""
         scalar = isinstance(q_measured, (int, float))
         q = (float(q_measured),) if scalar else tuple(q_measured)
         last = self._last
@@ -154,6 +158,9 @@ class BackwardDifferenceVelocity:
                 self._v = (0.0,) * len(q)
         else:
             a, inv_dt = self.alpha, self._inv_dt
+            if periods != 1:
+                a = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * self.dt * periods)
+                inv_dt /= periods
             self._v = tuple(v + a * ((qi - qo) * inv_dt - v) for v, qi, qo in zip(self._v, q, last, strict=True))
             self._last = q
         self.updates += 1

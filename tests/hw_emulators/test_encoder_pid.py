@@ -101,6 +101,26 @@ def test_backward_difference_velocity_filters_a_ramp_and_a_step() -> None:
     assert est.updates == 199
 
 
+def test_an_update_after_missed_periods_differences_over_the_time_that_passed() -> None:
+    steady, gappy = BackwardDifferenceVelocity(DT, 10.0), BackwardDifferenceVelocity(DT, 10.0)
+    tau = 1 / (2 * math.pi * 10.0)
+    last = 0
+    for k in range(400):
+        steady.update(0.3 * k * DT)
+        if k % 3 != 1:  # a third of the ticks missed: the next update spans two periods
+            gappy.update(0.3 * k * DT, periods=max(1, k - last))
+            last = k
+    assert gappy.velocity[0] == pytest.approx(0.3, rel=1e-6)  # not 1.5x (the nominal dt for every update)
+    # the filter's step response is that of the real time: one update over 16 periods = 16 updates of one
+    one, many = BackwardDifferenceVelocity(DT, 10.0), BackwardDifferenceVelocity(DT, 10.0)
+    one.update(0.0), many.update(0.0)
+    one.update(16 * DT, periods=16)
+    for k in range(1, 17):
+        many.update(k * DT)
+    assert one.velocity[0] == pytest.approx(1 - math.exp(-16 * DT / tau), rel=1e-9)
+    assert many.velocity[0] == pytest.approx(one.velocity[0], rel=1e-9)
+
+
 def test_velocity_of_quantised_slow_motion_is_unbiased() -> None:
     encs = JointEncoders()
     est = BackwardDifferenceVelocity(DT, 50.0)

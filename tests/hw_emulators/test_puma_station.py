@@ -93,3 +93,23 @@ def test_after_missed_periods_the_plant_catches_up_with_the_torque_held() -> Non
     assert stalled.held_steps == 10
     assert stalled.plant.ticks == steady.plant.ticks  # the plant kept real time
     assert stalled.tracking_error_max < 2e-3  # ten held-torque steps: a small disturbance, not a jump
+
+
+def test_a_loop_that_misses_periods_still_sends_the_true_camera_velocity() -> None:
+    """A loaded host makes the emulator miss ticks; the lab's QNX PC did not. The twist sent over serial must
+    not grow with the missed periods (differencing over the nominal dt would make it 1.5x here)."""
+    cfg = load_config("exp1_set1")
+    plan = plan_camera_motion(cfg.camera_motion.twist, 2.0, START, pm.DOWNWARD_START_Q, pm.DEFAULT_TOOL)
+    steady, late = PumaStation(PumaStationConfig(), plan), PumaStation(PumaStationConfig(), plan)
+    sent_steady, sent_late = [], []
+    for k, t in enumerate(plan.t):
+        steady.update(float(t))
+        if k % 3 != 1 or k % 33 == 0:  # a third of the periods missed
+            late.update(float(t))
+        if 0.5 <= t <= 2.0 and k % 33 == 0:
+            sent_steady.append(np.concatenate(steady.sent_twist()))
+            sent_late.append(np.concatenate(late.sent_twist()))
+    a, b = np.array(sent_steady), np.array(sent_late)
+    assert late.held_steps > 400
+    scale = float(np.sum(a * b) / np.sum(a * a))  # least-squares gain of the late loop's twist on the steady one
+    assert scale == pytest.approx(1.0, abs=0.03), scale
