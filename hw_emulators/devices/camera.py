@@ -255,6 +255,11 @@ class CameraDevice:
                 self.late_poses += 1
             self._render(self.epoch_ns + mid)
 
+    def finish(self) -> None:
+        """The loop has ended: render every frame of the run not yet rendered (a host too slow for 30 Hz leaves
+        a backlog; the frames are late, not lost)."""
+        self.step(self.duration_ns + 3 * self.frame_period_ns)
+
     def _wait_for_poses(self, needed_ns: int) -> None:
         """Real time: poll the truth queue (every 0.2 ms, up to ``pose_wait_s``) until the pose at the end of
         the exposure is in, so a frame goes out as soon as it can be rendered."""

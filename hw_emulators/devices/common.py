@@ -126,6 +126,8 @@ def run_realtime(component: DeviceComponent, session, fifo_priority: int | None 
                       "controlled stop, holding", file=sys.stderr, flush=True)
 
     loop.run(step, lambda: stop["flag"] or loop.next_deadline_ns > end_ns)
+    if not stop["flag"] and hasattr(component, "finish"):
+        component.finish()  # what is still due (the camera's backlog when the host was too slow): nothing lost
     health.put(health_message(loop.stats, seq, clock.now_ns(), STOPPING).encode())
     time.sleep(0.05)  # let the last messages leave
     print(device_stats_line(component, loop.stats), file=sys.stderr, flush=True)
