@@ -266,6 +266,9 @@ class ObserverOptions:
                                 doc="hold: freeze the estimate; predict: integrate with the last velocity")
     max_measurement_gap_s: float = _f(0.25, lo=0.0, hi=60.0, lo_open=True,
                                       doc="longer without a tracked frame: restart from the held depth estimate")
+    velocity_wait_s: float = _f(0.06, lo=0.0, hi=1.0,
+                                doc="a frame waits at most this long for a velocity sample at or after its "
+                                    "exposure time (to interpolate, not hold); 0: never waits")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -148,6 +148,7 @@ def run_lockstep(cfg: ExperimentConfig, matrices: ObserverMatrices, seed: int = 
     cv2.setNumThreads(1)  # one thread runs everything here; OpenCV's pool only competes with the recorder
     try:
         runtime.run(EPOCH_NS + end_ns)
+        workstation.flush()
     finally:
         cv2.setNumThreads(threads)
     sent = []

@@ -4,7 +4,7 @@ Frames and velocity samples come from different clocks' ticks (the camera's expo
 samples); DESIGN.md section 6 asks for the velocity at the frame's exposure time. ``VelocityBuffer`` keeps the
 last samples in time order and returns u(t) by linear interpolation between the two samples around t; before
 the first sample it holds the first, after the last it holds the last (no extrapolation of a measured signal),
-and ``age_ns(t)`` says how old the newest sample is (staleness). Pure; no I/O, no clock.
+and ``age_ns(t)`` says how old the newest sample at or before t is (staleness). Pure; no I/O, no clock.
 """
 
 from __future__ import annotations
@@ -43,7 +43,14 @@ class VelocityBuffer:
         return self._t[-1] if self._t else None
 
     def age_ns(self, t_ns: int) -> int | None:
-        return None if not self._t else t_ns - self._t[-1]
+        """How old at t the newest sample at or before t is (None: none is): a frame inside a gap of the stream
+        is stale even once the samples after the gap have come in."""
+        ts = self._t
+        if not ts or t_ns < ts[0]:
+            return None
+        if t_ns >= ts[-1]:
+            return t_ns - ts[-1]
+        return t_ns - ts[bisect.bisect_right(ts, t_ns) - 1]
 
     def at(self, t_ns: float) -> Twist:
         """u(t) by linear interpolation; held at the ends; zero when empty."""

@@ -32,6 +32,8 @@ from rt_pipeline.wire.messages import CameraVelocity, Estimate, FrameHeader, Wir
 
 #: per-frame samples kept for statistics (30 Hz: 55 minutes)
 STAT_SAMPLES = 100_000
+#: frames waiting for their velocity sample beyond this are processed anyway (a clock that does not advance)
+MAX_PENDING_FRAMES = 32
 
 
 @dataclass
@@ -236,6 +238,8 @@ class Workstation:
                 self.estimator = "uio"
                 self.observer = make_observer(cfg, matrices)
         self.velocity = VelocityBuffer()
+        self._pending: deque[FrameRecord] = deque()
+        self._wait_ns = round(cfg.observer.velocity_wait_s * 1e9)
         self.frames = frames
         self.velocities = velocities
         self.clock_ns = clock_ns
@@ -256,8 +260,25 @@ class Workstation:
             self.velocity_pub.put(CameraVelocity(sample.seq, sample.sample_time_ns, sample.v_c,
                                                  sample.omega).encode())
             self.counters.velocities += 1
-        for record in self.frames.poll():
-            self.process(record)
+        self._pending.extend(self.frames.poll())
+        now_ns = self.clock_ns()
+        while self._pending and self._velocity_ready(self._pending[0], now_ns):
+            self.process(self._pending.popleft())
+
+    def flush(self) -> None:
+        """Process every frame still waiting for its velocity sample (the end of a run)."""
+        while self._pending:
+            self.process(self._pending.popleft())
+
+    def _velocity_ready(self, record: FrameRecord, now_ns: int) -> bool:
+        """A frame is processed once a velocity sample at or after its exposure time is in, so that u(t) is
+        interpolated up to the frame rather than held (DESIGN.md section 6), or once it has waited
+        ``observer.velocity_wait_s`` (the stale check then decides). In real time the sample usually arrives
+        before the frame; in lockstep, where frames have no transport delay, it comes the serial latency later."""
+        newest = self.velocity.newest_ns
+        if newest is not None and newest >= record.header.sample_time_ns:
+            return True
+        return now_ns - record.receive_ns >= self._wait_ns or len(self._pending) > MAX_PENDING_FRAMES
 
     def _velocity_stale(self, t_frame_ns: int) -> bool:
         """No velocity sample within ``observer.velocity_stale_s`` of the frame; counts episodes and recoveries."""
@@ -420,6 +441,7 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 time.sleep(0.002)  # frames come at 30 Hz; 2 ms of polling latency costs little CPU
         ws.step(time.monotonic_ns() - t0)
+        ws.flush()
         health.put(Health(seq, time.monotonic_ns(), 3, ws.counters.frames, ws.counters.lost, 0, 0, 0, 0, 0, 0, 0
                           ).encode())
         time.sleep(0.1)

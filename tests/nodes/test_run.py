@@ -45,6 +45,10 @@ def test_lockstep_run_of_every_set_writes_a_valid_recording_and_report(name: str
     assert summary["velocity_messages"]["received"] == summary["velocity_messages"]["sent"]
     assert 0.05 < summary["tracking_rms_px"] < 1.0
     assert summary["initial_error_m"] > 0.5 and summary["final_error_m"] < summary["initial_error_m"]
+    # each frame waited for the velocity sample after its exposure: u(t) interpolated up to it, never held
+    sample_times = [v["sample_time_ns"] for v in rec.topics["rtp/workstation/velocity"]]
+    estimates = rec.topics["rtp/observer/estimate"]
+    assert all(sample_times[e["velocities_used"] - 1] >= e["sample_time_ns"] for e in estimates)
 
 
 def test_replay_reproduces_the_run_exactly(tmp_path: Path) -> None:
@@ -57,6 +61,7 @@ def test_replay_reproduces_the_run_exactly(tmp_path: Path) -> None:
     assert not other.identical_to_recorded  # other gains, same measurements: a different estimate
 
 
+@pytest.mark.realtime
 def test_realtime_run_loses_nothing_and_agrees_with_lockstep(tmp_path: Path) -> None:
     cfg = short("exp1_set4", 10.0)  # its target stays in view past the set's own 9 s
     gains = make_gains(cfg, find_max_beta=False)
@@ -72,6 +77,7 @@ def test_realtime_run_loses_nothing_and_agrees_with_lockstep(tmp_path: Path) -> 
     assert set(rt["loops"]) >= {"puma", "two_link"}
 
 
+@pytest.mark.realtime
 def test_a_killed_camera_ends_the_run_with_a_clear_message_and_a_readable_recording(tmp_path: Path) -> None:
     cfg = short("exp2_set1", 8.0)
     gains = make_gains(cfg, find_max_beta=False)
