@@ -11,6 +11,8 @@ import pytest
 from rt_pipeline.bench import percentiles
 from rt_pipeline.cli import main
 
+pytestmark = pytest.mark.realtime  # wall-clock timing: `make test` runs it alone
+
 KEYS = ("n", "p50", "p90", "p99", "p999", "max")
 
 

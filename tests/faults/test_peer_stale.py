@@ -19,6 +19,8 @@ from rt_pipeline.io.bus import Bus, BusConfig, free_tcp_port
 from rt_pipeline.rt.handshake import CONTROL_KEY, HELD, RUNNING
 from rt_pipeline.wire.messages import Health, RobotState, decode
 
+pytestmark = pytest.mark.realtime  # wall-clock timing: `make test` runs it alone
+
 
 def _drain(sub, sink: list) -> None:
     while (sample := sub.try_recv()) is not None:

@@ -18,7 +18,7 @@ from rt_pipeline.experiment import make_gains
 from rt_pipeline.io.recorder import read_recording
 from rt_pipeline.launch import LaunchError, run_realtime
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 MODULES = {"puma": "hw_emulators.devices.puma", "camera": "hw_emulators.devices.camera"}
 

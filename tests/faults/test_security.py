@@ -29,6 +29,8 @@ from rt_pipeline.config import ConfigError
 from rt_pipeline.io import security
 from rt_pipeline.io.bus import Bus, BusConfig, free_tcp_port
 
+pytestmark = pytest.mark.realtime  # wall-clock timing: `make test` runs it alone
+
 ROOT = Path(__file__).resolve().parents[2]
 ARRIVE_S = 5.0  # allowed messages arrive in well under 1 ms here; generous for a loaded machine
 GRACE_S = 0.3  # after an allowed sentinel arrived, how long a denied message still gets to show up

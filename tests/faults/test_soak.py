@@ -11,7 +11,7 @@ import pytest
 
 from rt_pipeline.cli import main
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 
 def test_a_60_s_soak_keeps_its_books(tmp_path):

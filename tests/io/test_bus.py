@@ -12,6 +12,8 @@ from rt_pipeline.io.bus import Bus, BusConfig, free_tcp_port
 from rt_pipeline.wire.messages import RobotState, decode
 from rt_pipeline.wire.qos import STREAMS
 
+pytestmark = pytest.mark.realtime  # wall-clock timing: `make test` runs it alone
+
 
 def test_default_config_stays_on_loopback_without_multicast() -> None:
     config = BusConfig()

@@ -13,6 +13,8 @@ from hw_emulators.devices.serial_sender import SerialSender
 from rt_pipeline.io.serial_link import PtyPair, SerialReader, open_port
 from rt_pipeline.wire.velocity_frame import VelocitySample, encode, wire_time_ns
 
+pytestmark = pytest.mark.realtime  # wall-clock timing: `make test` runs it alone
+
 
 def collect(reader: SerialReader, n: int, timeout_s: float) -> list:
     out, deadline = [], time.monotonic() + timeout_s

@@ -11,6 +11,8 @@ from rt_pipeline.rt.clock import RealClock, SimClock
 from rt_pipeline.rt.periodic import LoopOptions, PeriodicLoop, configure_current_thread
 from rt_pipeline.rt.stats import Histogram
 
+pytestmark = pytest.mark.realtime  # wall-clock timing: `make test` runs it alone
+
 PERIOD = 1_000_000
 
 
@@ -54,9 +56,12 @@ def test_real_clock_loop_skips_an_injected_20ms_stall() -> None:
     assert all((d - start) % PERIOD == 0 for d in deadlines)
     i = 100  # the first tick after the stall runs at a deadline after the stall ended, not before
     assert deadlines[i] >= woke[i - 1] + 20_000_000 - PERIOD
-    # no burst: consecutive ticks are never closer than half a period apart in wall time, after the first few
-    close = [b - a for a, b in itertools.pairwise(woke[5:]) if b - a < PERIOD // 2]
-    assert len(close) <= 20, close  # a late wake-up followed by an on-time one is not a burst
+    # no burst: a tick that follows the one before by less than half a period must itself be about on time.
+    # (A late wake-up followed by an on-time one is not a burst; a backlog worked off is: every tick of it late.
+    # A few are allowed for the shared machine preempting the loop between its wake-up and the timestamp.)
+    burst = [(i, b - a, b - deadlines[i + 1]) for i, (a, b) in enumerate(itertools.pairwise(woke))
+             if i >= 5 and b - a < PERIOD // 2 and b - deadlines[i + 1] > PERIOD // 2]
+    assert len(burst) <= 3, burst
     assert stats.lateness_us.count == 300
     assert stats.lateness_us.quantile(0.5) < 10 * 1000  # generous: 10x the goal would be 1 ms
 

@@ -1,0 +1,13 @@
+"""Suite-wide settings. Under pytest-xdist (`make test` runs the tests not marked realtime on two workers) each
+worker keeps its libraries to one thread: two workers on two cores, not two pools of threads fighting for them."""
+
+from __future__ import annotations
+
+import os
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ.setdefault(name, "1")
+    import cv2
+
+    cv2.setNumThreads(1)
