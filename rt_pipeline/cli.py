@@ -460,7 +460,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gains", choices=("design", "thesis"), default=None)
     p.add_argument("--a", choices=("thesis", "nominal"), default=None)
     p.add_argument("--beta", type=_positive_float, default=None)
-    p.add_argument("--estimator", choices=("uio", "noise_aware", "scheduled", "ekf"), default=None,
+    p.add_argument("--estimator", choices=("uio", "noise_aware", "annealed", "scheduled", "ekf"), default=None,
                    help="another estimator (default: the recorded one; with --gains or --beta: uio)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--noise-px", type=_nonnegative_float, default=None, help="pixel noise (default: config)")
@@ -524,7 +524,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--keep-recordings", action="store_true", help="keep every run's MCAP (about 80 MB each)")
     p.add_argument("--estimators", default=None,
                    help="compare estimators on identical recordings: comma-separated from thesis, lmi, "
-                        "noise_aware, scheduled, ekf")
+                        "noise_aware, annealed, scheduled, ekf")
     p.add_argument("--kc", choices=("reestimated", "calibrated"), default="reestimated",
                    help="with --estimators: the Kc every estimator uses; reestimated (default): by Eq. 2-15 from a "
                         "calibration run of exp1_set1, for every set, as the thesis did; calibrated: the configured")

@@ -9,6 +9,9 @@ Kinds (``observer.estimator`` in a config, or ``rtp reproduce --estimators``):
   smallest: the initial error decaying at the design's depth rate against the noise from the pixel noise (the
   sensor model's, through a Lyapunov equation at the set's nominal motion), over the set's settle window
   (``predicted_rms_m``): a choice made on the model, not on emulated runs;
+* ``annealed``: the UIO switched down a ladder of noise-aware designs as its error falls (fast at first, then
+  ever less noise let through), on a schedule from the same model and a dwell-time certificate at every switch
+  (``rt_pipeline.core.switching``); its gain falls over the run as a Kalman filter's does;
 * ``scheduled``: the UIO with gains scheduled on the measured velocities over the set's motion box, one common
   Lyapunov matrix for every vertex (``rt_pipeline.core.scheduling``; quadratic stability under any variation of
   the velocities inside the box);
@@ -30,7 +33,7 @@ import numpy as np
 
 from rt_pipeline.config import ExperimentConfig
 
-KINDS = ("thesis", "lmi", "noise_aware", "scheduled", "ekf")
+KINDS = ("thesis", "lmi", "noise_aware", "annealed", "scheduled", "ekf")
 #: the error of the velocities sent over serial (encoder differences through the Jacobian), m/s and rad/s RMS
 VELOCITY_NOISE = (0.004, 0.004)
 
@@ -49,6 +52,12 @@ def make_estimator(cfg: ExperimentConfig, kind: str):
         return make_observer(cfg, make_gains(cfg, gains="design", find_max_beta=False).matrices)
     if kind == "noise_aware":
         return make_observer(cfg, _noise_aware_matrices(cfg))
+    if kind == "annealed":
+        from rt_pipeline.core.switching import SwitchedObserver
+
+        limits = cfg.bounds.x3 if cfg.observer.clamp_depth else None
+        return SwitchedObserver(_annealed_gains(cfg), substep_s=cfg.observer.substep_s,
+                                hold=cfg.observer.measurement_hold, x3_limits=limits)
     if kind == "scheduled":
         return _scheduled(cfg)
     if kind == "ekf":
@@ -157,6 +166,63 @@ def _noise_aware_matrices(cfg: ExperimentConfig):
                                 "initial_error_m": e0, "designs": len(designs)}
     _NOISE_AWARE_CACHE[key] = best.matrices
     return best.matrices
+
+
+_ANNEALED_CACHE: dict = {}
+#: the ladder ratio of the annealed UIO: each rung's rate is the one above divided by this
+LADDER_RATIO = 1.6
+
+
+def _annealed_gains(cfg: ExperimentConfig):
+    """The annealed UIO's ladder (``rt_pipeline.core.switching``): rates from the fastest useful one, alpha* of
+    the initial error (capped at ``RATE_RANGE[1]``), down by ``LADDER_RATIO`` to ``RATE_RANGE[0]``; the switch
+    times from (S1) with the noise and depth rate per unit rate of one probe design at 0.5 1/s; a noise-aware
+    design for each rung the run reaches; the switches delayed to their dwell times. Chosen on the model, not on
+    emulated runs. Cached per config."""
+    from rt_pipeline.core.noise_aware import NoiseAwareOptions, NoiseModel, design_noise_aware
+    from rt_pipeline.core.switching import SwitchedGains, greedy_schedule
+
+    key = _design_key(cfg)
+    if key in _ANNEALED_CACHE:
+        return _ANNEALED_CACHE[key]
+    point, beta = _point(cfg), float(cfg.observer.beta)
+    noise = NoiseModel(cfg.camera.pixel_noise_px, cfg.camera.K_c, 1.0 / cfg.camera.frame_rate_hz)
+
+    def design(alpha: float):
+        options = NoiseAwareOptions(decay_rate=alpha, beta=beta, noise=noise, search_points=7, refine_iterations=6)
+        return design_noise_aware(cfg.observer.D, point, options)
+
+    probe = design(0.5)
+    if not probe.feasible:
+        raise EstimatorUnavailableError(f"annealed: noise-aware design at 0.5 1/s: {probe.reason}")
+    n, d = float(np.linalg.norm(probe.rms_position_m)) / 0.5, probe.depth_rate / 0.5
+    e0 = _initial_error_m(cfg)
+    top = min(RATE_RANGE[1], e0 / (math.sqrt(3.0) * n))
+    ladder = [top]
+    while ladder[-1] / LADDER_RATIO >= RATE_RANGE[0]:
+        ladder.append(ladder[-1] / LADDER_RATIO)
+    planned = greedy_schedule(ladder, e0, n, d, cfg.experiment.duration_s)
+    rungs, designs = [], []
+    for alpha in ladder[:len(planned) + 1]:
+        trial = probe if alpha == 0.5 else design(alpha)
+        if trial.feasible:
+            rungs.append(alpha)
+            designs.append(trial)
+    if not designs:
+        raise EstimatorUnavailableError("annealed: no rung of the ladder is feasible")
+    # the rungs kept take the planned switch into each of them (a rung left out merges into the one before)
+    into = {alpha: t for alpha, t in zip(ladder[1:], planned, strict=False)}
+    gains = SwitchedGains.certify([x.matrices for x in designs], [x.P for x in designs], rungs,
+                                  [x.certified_error_rate for x in designs], [into[a] for a in rungs[1:]])
+    _ANNEALED_CACHE[key] = gains
+    return gains
+
+
+def annealed_choice(cfg: ExperimentConfig) -> dict:
+    """The annealed UIO's ladder for this config (designing it if needed): rates, switch times, certificate."""
+    g = _annealed_gains(cfg)
+    return {"rates": g.rates, "switch_times_s": g.switch_times_s, "dwell_s": g.dwell_s,
+            "certificate": g.certificate()}
 
 
 def noise_aware_choice(cfg: ExperimentConfig) -> dict:
