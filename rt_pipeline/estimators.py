@@ -395,6 +395,14 @@ def compare(sets: list[str], seeds: int, kinds: tuple[str, ...], out_dir, durati
             from rt_pipeline.experiment import make_gains
 
             gains = make_gains(cfg, find_max_beta=False)
+            if "annealed" in kinds:
+                try:
+                    c = annealed_choice(cfg)
+                    notes[(name, "annealed ladder")] = (
+                        "annealed: rates " + ", ".join(f"{a:.3g}" for a in c["rates"]) + " 1/s, switched at "
+                        + ", ".join(f"{t:.2f}" for t in c["switch_times_s"]) + f" s; {c['certificate']}")
+                except EstimatorUnavailableError:
+                    pass
             for k in range(seeds):
                 seed = JUDGED_SEED0 + k
                 bar.describe(f"{name} seed {seed}")
@@ -447,7 +455,11 @@ def _markdown(sets, kinds, seeds, rows, notes, figures, kc_note: str = "") -> st
 
     lines = [f"# Estimators on identical recordings ({seeds} judged seeds from {JUDGED_SEED0}, lockstep)", "",
              "RMS over t >= settle (mm, mean +- spread over seeds); times to 5 cm and 2 cm (s, mean; nan: not "
-             "reached); median compute per frame (us).", "", kc_note, ""]
+             "reached); median compute per frame (us).", "", kc_note, "",
+             "Guarantees, all at the set's nominal velocities as the designs assume (DESIGN.md section 5): lmi, "
+             "noise_aware: the one design's certified decay rate; scheduled: one common Lyapunov matrix over the "
+             "velocity box (quadratic stability for any variation inside it); annealed: the dwell-time "
+             "certificate under each table (the Lyapunov function never rises at a switch); ekf: none.", ""]
     for name in sets:
         thesis = load_config(name).thesis
         lines += [f"## {name}", "", "| estimator | x | y | z | to 5 cm | to 2 cm | us/frame |",
@@ -466,6 +478,8 @@ def _markdown(sets, kinds, seeds, rows, notes, figures, kc_note: str = "") -> st
             t2 = np.nanmean([r["t2"] for r in rs]) if any(np.isfinite(r["t2"]) for r in rs) else float("nan")
             us = np.nanmedian([r["us"] for r in rs])
             lines.append(f"| {kind} | {cells[0]} | {cells[1]} | {cells[2]} | {t5:.2f} | {t2:.2f} | {us:.0f} |")
+        if (name, "annealed ladder") in notes:
+            lines += ["", notes[(name, "annealed ladder")]]
         if name in figures:
             lines += ["", f"![{name}]({figures[name].name})"]
         lines.append("")

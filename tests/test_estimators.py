@@ -25,12 +25,13 @@ def test_a_set_without_a_common_lyapunov_matrix_is_reported():
 
 
 def test_reproduce_estimators_writes_a_table_and_a_figure(tmp_path):
-    code = main(["reproduce", "--estimators", "lmi,scheduled,ekf", "--sets", "exp1_set1", "--seeds", "1",
+    code = main(["reproduce", "--estimators", "lmi,annealed,scheduled,ekf", "--sets", "exp1_set1", "--seeds", "1",
                  "--duration", "4", "--out", str(tmp_path), "--quiet"])
     assert code == 0
     text = (tmp_path / "estimators.md").read_text()
-    for kind in ("lmi", "scheduled", "ekf", "thesis (Tables 5-3/5-4)"):
+    for kind in ("lmi", "annealed", "scheduled", "ekf", "thesis (Tables 5-3/5-4)"):
         assert f"| {kind} |" in text
+    assert "annealed: rates 3, 1.88" in text and "V non-increasing at every switch" in text  # its certificate
     assert (tmp_path / "exp1_set1_estimators.png").stat().st_size > 10_000
     assert "Kc re-estimated by Eq. 2-15 from exp1_set1" in text  # the thesis's procedure, by default
     assert not list(tmp_path.glob("*.mcap"))  # recordings are not kept
