@@ -106,6 +106,17 @@ def _design_key(cfg: ExperimentConfig) -> tuple[str, ...]:
     return (repr(cfg.observer), repr(cfg.camera), repr(cfg.scene), repr(cfg.camera_motion), repr(cfg.experiment))
 
 
+def _noise_aware_design(cfg: ExperimentConfig, alpha: float):
+    """One noise-aware design (``rt_pipeline.core.noise_aware``) at decay rate alpha for the set's nominal motion
+    and its sensor model's pixel noise."""
+    from rt_pipeline.core.noise_aware import NoiseAwareOptions, NoiseModel, design_noise_aware
+
+    noise = NoiseModel(cfg.camera.pixel_noise_px, cfg.camera.K_c, 1.0 / cfg.camera.frame_rate_hz)
+    options = NoiseAwareOptions(decay_rate=alpha, beta=float(cfg.observer.beta), noise=noise, search_points=7,
+                                refine_iterations=6)
+    return design_noise_aware(cfg.observer.D, _point(cfg), options)
+
+
 def _noise_aware_matrices(cfg: ExperimentConfig):
     """Gains for the decay rate whose predicted steady-state RMS (``predicted_rms_m``) is smallest: the trade-off
     between speed of convergence and amplification of pixel noise, chosen on the model, not on emulated runs.
@@ -114,19 +125,11 @@ def _noise_aware_matrices(cfg: ExperimentConfig):
     settle window picks the rate; a design there re-measures both (a secant through the two designs) and the
     rate is picked again, and designed once more if it moved by more than 10 %. Two or three designs, a few
     seconds; cached per config."""
-    from rt_pipeline.core.noise_aware import NoiseAwareOptions, NoiseModel, design_noise_aware
-
     key = _design_key(cfg)
     if key in _NOISE_AWARE_CACHE:
         return _NOISE_AWARE_CACHE[key]
-    point, beta = _point(cfg), float(cfg.observer.beta)
-    noise = NoiseModel(cfg.camera.pixel_noise_px, cfg.camera.K_c, 1.0 / cfg.camera.frame_rate_hz)
     e0, settle, end = _initial_error_m(cfg), cfg.experiment.settle_s, cfg.experiment.duration_s
     alphas = np.geomspace(*RATE_RANGE, 400)
-
-    def design(alpha: float):
-        options = NoiseAwareOptions(decay_rate=alpha, beta=beta, noise=noise, search_points=7, refine_iterations=6)
-        return design_noise_aware(cfg.observer.D, point, options)
 
     def pick(noise_per_rate: float, depth_per_rate: float) -> float:
         pred = [predicted_rms_m(a, noise_per_rate, depth_per_rate, e0, settle, end) for a in alphas]
@@ -135,16 +138,16 @@ def _noise_aware_matrices(cfg: ExperimentConfig):
     def slopes(d, alpha: float) -> tuple[float, float]:
         return float(np.linalg.norm(d.rms_position_m)) / alpha, d.depth_rate / alpha
 
-    probe = design(0.5)
+    probe = _noise_aware_design(cfg, 0.5)
     if not probe.feasible:
         raise EstimatorUnavailableError(f"noise-aware design at 0.5 1/s: {probe.reason}")
     designs = {0.5: probe}
     alpha = pick(*slopes(probe, 0.5))
     for _ in range(2):
-        trial = design(alpha)
+        trial = _noise_aware_design(cfg, alpha)
         while not trial.feasible and alpha > RATE_RANGE[0]:
             alpha *= 0.85
-            trial = design(alpha)
+            trial = _noise_aware_design(cfg, alpha)
         if not trial.feasible:
             break
         designs[alpha] = trial
@@ -179,20 +182,13 @@ def _annealed_gains(cfg: ExperimentConfig):
     times from (S1) with the noise and depth rate per unit rate of one probe design at 0.5 1/s; a noise-aware
     design for each rung the run reaches; the switches delayed to their dwell times. Chosen on the model, not on
     emulated runs. Cached per config."""
-    from rt_pipeline.core.noise_aware import NoiseAwareOptions, NoiseModel, design_noise_aware
     from rt_pipeline.core.switching import SwitchedGains, greedy_schedule
 
     key = _design_key(cfg)
     if key in _ANNEALED_CACHE:
         return _ANNEALED_CACHE[key]
-    point, beta = _point(cfg), float(cfg.observer.beta)
-    noise = NoiseModel(cfg.camera.pixel_noise_px, cfg.camera.K_c, 1.0 / cfg.camera.frame_rate_hz)
 
-    def design(alpha: float):
-        options = NoiseAwareOptions(decay_rate=alpha, beta=beta, noise=noise, search_points=7, refine_iterations=6)
-        return design_noise_aware(cfg.observer.D, point, options)
-
-    probe = design(0.5)
+    probe = _noise_aware_design(cfg, 0.5)
     if not probe.feasible:
         raise EstimatorUnavailableError(f"annealed: noise-aware design at 0.5 1/s: {probe.reason}")
     n, d = float(np.linalg.norm(probe.rms_position_m)) / 0.5, probe.depth_rate / 0.5
@@ -204,7 +200,7 @@ def _annealed_gains(cfg: ExperimentConfig):
     planned = greedy_schedule(ladder, e0, n, d, cfg.experiment.duration_s)
     rungs, designs = [], []
     for alpha in ladder[:len(planned) + 1]:
-        trial = probe if alpha == 0.5 else design(alpha)
+        trial = probe if alpha == 0.5 else _noise_aware_design(cfg, alpha)
         if trial.feasible:
             rungs.append(alpha)
             designs.append(trial)
