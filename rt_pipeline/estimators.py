@@ -177,12 +177,13 @@ LADDER_RATIO = 1.6
 
 
 def _annealed_gains(cfg: ExperimentConfig):
-    """The annealed UIO's ladder (``rt_pipeline.core.switching``): rates from the fastest useful one, alpha* of
-    the initial error (capped at ``RATE_RANGE[1]``), down by ``LADDER_RATIO`` to ``RATE_RANGE[0]``; the switch
-    times from (S1) with the noise and depth rate per unit rate of one probe design at 0.5 1/s; a noise-aware
-    design for each rung the run reaches; the switches delayed to their dwell times. Chosen on the model, not on
-    emulated runs. Cached per config."""
-    from rt_pipeline.core.switching import SwitchedGains, greedy_schedule
+    """The annealed UIO's ladder (``rt_pipeline.core.switching``): rates from the fastest useful one,
+    e0 / (sqrt(3) n) with n the noise per unit rate of a probe design at 0.5 1/s (capped at ``RATE_RANGE[1]``),
+    down by ``LADDER_RATIO`` to ``RATE_RANGE[0]``; a noise-aware design per rung (kept if its depth rate and noise
+    floor are below the rung before); the switch times from (S1) with each design's own depth rate and noise
+    floor (``rung_schedule``), delayed to their dwell times. Chosen on the model and on tuning seeds 1-2 (the
+    per-rung schedule against the one-probe alpha* rule), not on the judged seeds. Cached per config."""
+    from rt_pipeline.core.switching import SwitchedGains, rung_schedule
 
     key = _design_key(cfg)
     if key in _ANNEALED_CACHE:
@@ -191,27 +192,33 @@ def _annealed_gains(cfg: ExperimentConfig):
     probe = _noise_aware_design(cfg, 0.5)
     if not probe.feasible:
         raise EstimatorUnavailableError(f"annealed: noise-aware design at 0.5 1/s: {probe.reason}")
-    n, d = float(np.linalg.norm(probe.rms_position_m)) / 0.5, probe.depth_rate / 0.5
+    n = float(np.linalg.norm(probe.rms_position_m)) / 0.5
     e0 = _initial_error_m(cfg)
     top = min(RATE_RANGE[1], e0 / (math.sqrt(3.0) * n))
     ladder = [top]
     while ladder[-1] / LADDER_RATIO >= RATE_RANGE[0]:
         ladder.append(ladder[-1] / LADDER_RATIO)
-    planned = greedy_schedule(ladder, e0, n, d, cfg.experiment.duration_s)
     rungs, designs = [], []
-    for alpha in ladder[:len(planned) + 1]:
+    for alpha in ladder:
         trial = probe if alpha == 0.5 else _noise_aware_design(cfg, alpha)
-        if trial.feasible:
+        if trial.feasible and (not designs or (trial.depth_rate < designs[-1].depth_rate and _floor_m(trial)
+                                               < _floor_m(designs[-1]))):
             rungs.append(alpha)
             designs.append(trial)
     if not designs:
         raise EstimatorUnavailableError("annealed: no rung of the ladder is feasible")
-    # the rungs kept take the planned switch into each of them (a rung left out merges into the one before)
-    into = {alpha: t for alpha, t in zip(ladder[1:], planned, strict=False)}
-    gains = SwitchedGains.certify([x.matrices for x in designs], [x.P for x in designs], rungs,
-                                  [x.certified_error_rate for x in designs], [into[a] for a in rungs[1:]])
+    planned = rung_schedule([x.depth_rate for x in designs], [_floor_m(x) for x in designs], e0,
+                            cfg.experiment.duration_s)
+    k = len(planned) + 1  # the rungs the run reaches
+    gains = SwitchedGains.certify([x.matrices for x in designs[:k]], [x.P for x in designs[:k]], rungs[:k],
+                                  [x.certified_error_rate for x in designs[:k]], planned)
     _ANNEALED_CACHE[key] = gains
     return gains
+
+
+def _floor_m(design) -> float:
+    """The RMS position error a noise-aware design settles to from pixel noise (its Lyapunov covariance)."""
+    return float(np.linalg.norm(design.rms_position_m))
 
 
 def annealed_choice(cfg: ExperimentConfig) -> dict:

@@ -6,16 +6,15 @@ both how fast the initial error dies and how much pixel noise gets through (the 
 in alpha along the Pareto front, ``rt_pipeline.core.noise_aware``). A Kalman filter's gain falls as its
 covariance shrinks; this does the same with the thesis's observer structure.
 
-The schedule (``greedy_schedule``), on the model only. With design i at rate alpha_i the error energy relaxes
-towards the design's noise floor at its depth rate r_i = d alpha_i,
+The schedule (``rung_schedule``), on the model only. With design i the error energy relaxes towards the design's
+noise floor f_i (its Lyapunov RMS from the pixel noise) at its depth rate r_i,
 
-    d(e^2)/dt = -2 r_i (e^2 - (n alpha_i)^2)                                                          (S1)
+    d(e^2)/dt = -2 r_i (e^2 - f_i^2)                                                                 (S1)
 
-(n: noise RMS per unit rate, d: depth rate per unit rate, both from one probe design). The rate that makes e^2
-fall fastest is alpha* = e / (sqrt(3) n) (set the alpha-derivative of (S1) to zero); it shrinks with e, so
-e ~ 1/sqrt(t), the averaging a Kalman filter does. The ladder is geometric; the schedule switches from rung i to
-the next one when alpha* (integrated by (S1)) falls below the next rung, which (S1) reaches only if the ratio of
-two rungs is below sqrt(3) (rung i's floor n alpha_i must lie under the switching error sqrt(3) n alpha_(i+1)).
+and the next rung is taken as soon as e^2 falls faster there: e^2 < (r_i f_i^2 - r_(i+1) f_(i+1)^2) / (r_i -
+r_(i+1)). Both r and f grow about linearly in the design's rate alpha (f = n alpha, r = d alpha), so in the limit
+of a fine ladder the rule picks alpha* = e / (sqrt(3) n): the gain shrinks with the error, e ~ 1/sqrt(t), the
+averaging a Kalman filter does. The ladder is geometric (``rt_pipeline.estimators``).
 
 The certificate (``dwell_time_s``). Design i certifies V_i = e' P_i e with V_i' <= -2 a_i V_i (a_i: its certified
 error rate). At a switch V_(i+1) <= mu_i V_i with mu_i = lambda_max(P_i^-1 P_(i+1)). If rung i is kept at least
@@ -49,27 +48,22 @@ def dwell_time_s(P_from: np.ndarray, P_to: np.ndarray, rate_from: float) -> tupl
     return mu, max(0.0, math.log(mu)) / (2.0 * rate_from)
 
 
-def greedy_schedule(rates: Sequence[float], initial_error_m: float, noise_per_rate_m: float,
-                    depth_rate_per_rate: float, duration_s: float, dt_s: float = 0.01) -> tuple[float, ...]:
-    """Switch times (s) from rung i to rung i+1 of a decreasing ladder of ``rates`` by the model (S1): rung i+1
-    once the fastest-falling rate alpha* = e / (sqrt(3) n) is below it. Rungs not reached in ``duration_s`` are
-    left out (the result may be shorter than ``len(rates) - 1``)."""
-    if any(b >= a for a, b in itertools.pairwise(rates)):
-        raise ValueError(f"rates must decrease, got {tuple(rates)}")
-    if any(a >= math.sqrt(3.0) * b for a, b in itertools.pairwise(rates)):
-        raise ValueError(f"each rung must be above 1/sqrt(3) of the one before, got {tuple(rates)}: the error "
-                         "that switches, sqrt(3) n alpha_next, would be below the noise floor n alpha")
-    if not (noise_per_rate_m > 0.0 and depth_rate_per_rate > 0.0 and initial_error_m > 0.0):
-        raise ValueError("noise_per_rate_m, depth_rate_per_rate and initial_error_m must be > 0")
+def rung_schedule(depth_rates: Sequence[float], noise_floors_m: Sequence[float], initial_error_m: float,
+                  duration_s: float, dt_s: float = 0.01) -> tuple[float, ...]:
+    """Switch times (s) down a ladder of designs, each with its own depth rate r_i (1/s) and noise floor f_i (m,
+    the RMS the design settles to): (S1) per rung, d(e^2)/dt = -2 r_i (e^2 - f_i^2), and the switch from i to
+    i+1 once e^2 falls faster on rung i+1, e^2 < (r_i f_i^2 - r_(i+1) f_(i+1)^2) / (r_i - r_(i+1))."""
+    r, f = list(map(float, depth_rates)), list(map(float, noise_floors_m))
+    if len(r) != len(f) or not r:
+        raise ValueError("one depth rate and one noise floor per rung")
+    if any(b >= a for a, b in itertools.pairwise(r)) or any(b >= a for a, b in itertools.pairwise(f)):
+        raise ValueError(f"depth rates and noise floors must fall down the ladder, got {r}, {f}")
     e2, i, t = initial_error_m ** 2, 0, 0.0
     switches: list[float] = []
-    while t < duration_s and i < len(rates) - 1:
-        alpha = rates[i]
-        r = depth_rate_per_rate * alpha
-        floor = (noise_per_rate_m * alpha) ** 2
-        e2 = floor + (e2 - floor) * math.exp(-2.0 * r * dt_s)  # (S1) over one step, exactly
+    while t < duration_s and i < len(r) - 1:
+        e2 = f[i] ** 2 + (e2 - f[i] ** 2) * math.exp(-2.0 * r[i] * dt_s)
         t += dt_s
-        if math.sqrt(e2) / (math.sqrt(3.0) * noise_per_rate_m) < rates[i + 1]:
+        if e2 < (r[i] * f[i] ** 2 - r[i + 1] * f[i + 1] ** 2) / (r[i] - r[i + 1]):
             switches.append(t)
             i += 1
     return tuple(switches)
@@ -163,4 +157,4 @@ class SwitchedObserver(UnknownInputObserver):
         return super().update(t, y, velocity)
 
 
-__all__ = ["SwitchedGains", "SwitchedObserver", "dwell_time_s", "greedy_schedule"]
+__all__ = ["SwitchedGains", "SwitchedObserver", "dwell_time_s", "rung_schedule"]

@@ -12,7 +12,12 @@ import pytest
 from rt_pipeline.config import load_config
 from rt_pipeline.core import synthetic as syn
 from rt_pipeline.core.perspective import state_from_position
-from rt_pipeline.core.switching import SwitchedGains, SwitchedObserver, dwell_time_s, greedy_schedule
+from rt_pipeline.core.switching import (
+    SwitchedGains,
+    SwitchedObserver,
+    dwell_time_s,
+    rung_schedule,
+)
 from rt_pipeline.core.uio import ObserverStatus, UnknownInputObserver
 from rt_pipeline.estimators import _annealed_gains
 from rt_pipeline.experiment import make_camera, make_point
@@ -36,19 +41,21 @@ def test_the_dwell_time_makes_the_composite_function_non_increasing_at_the_switc
         dwell_time_s(np.eye(3), np.eye(3), 0.0)
 
 
-def test_the_schedule_switches_where_the_closed_form_of_the_model_says() -> None:
-    e0, n, d, rates = 0.6, 0.01, 0.8, (3.0, 2.0, 4.0 / 3.0)
-    times = greedy_schedule(rates, e0, n, d, duration_s=60.0, dt_s=1e-4)
+def test_the_rung_schedule_switches_where_the_next_rung_makes_the_error_fall_faster() -> None:
+    r, f, e0 = (2.4, 1.5, 0.9), (0.010, 0.006, 0.004), 0.6
+    times = rung_schedule(r, f, e0, duration_s=60.0, dt_s=1e-4)
     assert len(times) == 2 and times[0] < times[1]
-    # on rung 0 the error energy relaxes in closed form (S1); the switch is where alpha* = e / (sqrt 3 n) = 2
-    r, floor, target = d * rates[0], (n * rates[0]) ** 2, (math.sqrt(3) * n * rates[1]) ** 2
-    t1 = -math.log((target - floor) / (e0**2 - floor)) / (2 * r)
+    # on rung 0, e^2(t) = f0^2 + (e0^2 - f0^2) exp(-2 r0 t) (S1); the switch is where rung 1's fall is faster
+    target = (r[0] * f[0] ** 2 - r[1] * f[1] ** 2) / (r[0] - r[1])
+    t1 = -math.log((target - f[0] ** 2) / (e0**2 - f[0] ** 2)) / (2 * r[0])
     assert times[0] == pytest.approx(t1, abs=2e-4)
-    assert greedy_schedule(rates, e0, n, d, duration_s=t1 / 2) == ()  # not reached in a short run
-    with pytest.raises(ValueError, match="decrease"):
-        greedy_schedule((1.0, 2.0), e0, n, d, 9.0)
-    with pytest.raises(ValueError, match="sqrt"):
-        greedy_schedule((3.0, 1.5), e0, n, d, 9.0)  # rung 0's noise floor is above the error that switches
+    # just before the switch rung 0 lowers e^2 faster; just after, rung 1 does
+    for t, faster in ((t1 * 0.99, 0), (t1 * 1.01, 1)):
+        e2 = f[0] ** 2 + (e0**2 - f[0] ** 2) * math.exp(-2 * r[0] * t)
+        rates = [-2 * r[i] * (e2 - f[i] ** 2) for i in (0, 1)]
+        assert int(np.argmin(rates)) == faster
+    with pytest.raises(ValueError, match="fall"):
+        rung_schedule((1.0, 2.0), f[:2], e0, 9.0)
 
 
 def _two_rung_gains(planned: float) -> SwitchedGains:
