@@ -258,10 +258,10 @@ def _load_with_overrides(args: argparse.Namespace):
 
 def _finish_report(rec_path: Path, out_dir: Path, json_path: str | None, extra: dict | None = None) -> int:
     from rt_pipeline.analysis import analyse, plot, report_text
-    from rt_pipeline.io.recorder import read_recording
+    from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
 
     try:
-        analysis = analyse(read_recording(rec_path))
+        analysis = analyse(read_recording(rec_path, skip=(FRAME_TOPIC,)))  # the report needs no pixels
     except (OSError, ValueError, KeyError) as exc:
         raise UserError(f"{rec_path}: cannot analyse the recording: {exc}") from None
     print(report_text(analysis))

@@ -371,7 +371,7 @@ def compare(sets: list[str], seeds: int, kinds: tuple[str, ...], out_dir, durati
 
     from rt_pipeline.analysis import analyse
     from rt_pipeline.config import load_config
-    from rt_pipeline.io.recorder import read_recording
+    from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
     from rt_pipeline.launch import run_lockstep
     from rt_pipeline.reproduce import _Progress, _with_duration
 
@@ -411,7 +411,7 @@ def compare(sets: list[str], seeds: int, kinds: tuple[str, ...], out_dir, durati
                 bar.describe(f"{name} seed {seed}")
                 path = out_dir / f"{name}_seed{seed}.mcap"
                 run_lockstep(cfg, gains.matrices, seed=seed, recording=path, gains=gains.source)
-                rec = read_recording(path)
+                rec = read_recording(path, skip=(FRAME_TOPIC,))  # the estimators take the tracked pixels
                 base = analyse(rec)
                 for kind in kinds:
                     try:

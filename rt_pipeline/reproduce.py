@@ -20,7 +20,7 @@ from rt_pipeline.analysis import analyse, relative_position
 from rt_pipeline.config import ExperimentConfig, list_experiments, load_config
 from rt_pipeline.core.calibration import calibrate
 from rt_pipeline.experiment import make_gains
-from rt_pipeline.io.recorder import read_recording
+from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
 
 
 def run_one(cfg: ExperimentConfig, gains: str, seed: int, out_dir: Path, mode: str = "lockstep",
@@ -35,7 +35,7 @@ def run_one(cfg: ExperimentConfig, gains: str, seed: int, out_dir: Path, mode: s
         run_lockstep(cfg, g.matrices, seed=seed, recording=path, gains=g.source)
     else:
         run_realtime(cfg, None, g, seed=seed, recording=path, status=False)
-    summary = analyse(read_recording(path)).summary()
+    summary = analyse(read_recording(path, skip=(FRAME_TOPIC,))).summary()
     if not keep:  # a recording is about 80 MB (every frame, lossless): keep only what was asked for
         path.unlink()
         summary["recording"] = None
@@ -44,7 +44,7 @@ def run_one(cfg: ExperimentConfig, gains: str, seed: int, out_dir: Path, mode: s
 
 def recovered_kc(recording: Path) -> tuple[np.ndarray, float]:
     """Kc by Eq. 2-15 from a static-point recording: lab truth (normalised) against the tracked pixels."""
-    rec = read_recording(recording)
+    rec = read_recording(recording, skip=(FRAME_TOPIC,))
     estimates = rec.topics["rtp/observer/estimate"]
     t_ns = np.array([e["sample_time_ns"] for e in estimates], dtype=float)
     pixels = np.array([e["pixel"] for e in estimates], dtype=float)

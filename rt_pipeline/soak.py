@@ -154,7 +154,7 @@ class _Driver(threading.Thread):
 
 def run_soak(cfg: ExperimentConfig, duration_s: float, out_dir: Path, seed: int = 0, status: bool = True) -> dict:
     from rt_pipeline.experiment import make_gains
-    from rt_pipeline.io.recorder import read_recording
+    from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
     from rt_pipeline.launch import run_realtime
 
     cfg = soak_config(cfg, duration_s, seed)
@@ -177,7 +177,7 @@ def run_soak(cfg: ExperimentConfig, duration_s: float, out_dir: Path, seed: int 
     finally:
         driver.release()
         driver.join(timeout=5)
-    rec = read_recording(recording)
+    rec = read_recording(recording, skip=(FRAME_TOPIC,))  # the books need the frames' count, not their pixels
     return _check(cfg, rec, result, driver)
 
 

@@ -28,7 +28,7 @@ import subprocess
 import sys
 import threading
 from collections import defaultdict
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -317,8 +317,14 @@ class Recording:
             yield rec, raw[:, : rec["width"]]
 
 
-def read_recording(path: str | Path) -> Recording:
-    """Every message of an MCAP file written by ``Recorder``, also of one cut short by a crash."""
+#: the topic that is most of a recording's bytes (lossless frames), for ``read_recording(skip=...)``
+FRAME_TOPIC = "rtp/camera/frame"
+
+
+def read_recording(path: str | Path, skip: Collection[str] = ()) -> Recording:
+    """Every message of an MCAP file written by ``Recorder``, also of one cut short by a crash. The topics in
+    ``skip`` are counted, not decoded: their messages are None (``skip=(FRAME_TOPIC,)`` reads a 60 s run's
+    books and estimates in a fraction of the time; the frames are 95 % of the file)."""
     path = Path(path)
     topics: dict[str, list[dict]] = defaultdict(list)
     log_times: dict[str, list[int]] = defaultdict(list)
@@ -328,17 +334,30 @@ def read_recording(path: str | Path) -> Recording:
         reader = NonSeekingReader(fh, validate_crcs=True)
         try:
             for _schema, channel, message in reader.iter_messages():
-                topics[channel.topic].append(json.loads(message.data))
+                topics[channel.topic].append(None if channel.topic in skip else orjson.loads(message.data))
                 log_times[channel.topic].append(message.log_time)
         except Exception:  # a truncated file (a crashed run) ends where its data ends
             complete = False
-    with path.open("rb") as fh:
-        try:
-            for record in _metadata_records(fh):
-                metadata[record.name] = dict(record.metadata)
-        except Exception:  # the same: metadata up to the cut
-            complete = False
+    metadata = _indexed_metadata(path) if complete else {}
+    if not metadata:  # no summary to seek by (a cut file): read the records from the start
+        with path.open("rb") as fh:
+            try:
+                for record in _metadata_records(fh):
+                    metadata[record.name] = dict(record.metadata)
+            except Exception:  # the same: metadata up to the cut
+                complete = False
     return Recording(path, dict(topics), dict(log_times), metadata, complete)
+
+
+def _indexed_metadata(path: Path) -> dict[str, dict[str, Any]]:
+    """The metadata of a complete file through its summary's index (a seek, not a second pass over the data)."""
+    from mcap.reader import SeekingReader
+
+    try:
+        with path.open("rb") as fh:
+            return {m.name: dict(m.metadata) for m in SeekingReader(fh).iter_metadata()}
+    except Exception:
+        return {}
 
 
 def _metadata_records(fh) -> Iterator[Any]:

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from rt_pipeline.io.recorder import Recorder, RecorderProcess, read_recording
+from rt_pipeline.io.recorder import FRAME_TOPIC, Recorder, RecorderProcess, read_recording
 from rt_pipeline.wire.messages import CameraVelocity, FrameHeader, RobotState
 
 
@@ -53,6 +53,12 @@ def test_writer_process_writes_what_the_in_process_writer_writes(tmp_path):
     assert b.topics["rtp/launcher/control"] == [{"command": "stop"}]
     frames = list(b.frames())
     assert len(frames) == 22 and frames[0][1].shape == (12, 16)
+    # the frames counted, not decoded: everything else as read in full, the metadata by the summary's index
+    lean = read_recording(paths[1], skip=(FRAME_TOPIC,))
+    assert lean.topics[FRAME_TOPIC] == [None] * 22 and lean.complete
+    assert {k: v for k, v in lean.topics.items() if k != FRAME_TOPIC} == {
+        k: v for k, v in b.topics.items() if k != FRAME_TOPIC}
+    assert lean.metadata == b.metadata and lean.run == {"seed": 4}
 
 
 _DYING_RUN = textwrap.dedent("""

@@ -19,7 +19,7 @@ import pytest
 from rt_pipeline.analysis import analyse
 from rt_pipeline.config import list_experiments, load_config
 from rt_pipeline.experiment import make_gains
-from rt_pipeline.io.recorder import read_recording
+from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
 from rt_pipeline.launch import LaunchError, run_lockstep, run_realtime
 from rt_pipeline.replay import replay
 
@@ -68,7 +68,7 @@ def test_realtime_run_loses_nothing_and_agrees_with_lockstep(tmp_path: Path) -> 
     rt_path, ls_path = tmp_path / "rt.mcap", tmp_path / "ls.mcap"
     run_realtime(cfg, None, gains, seed=5, recording=rt_path, status=False)
     run_lockstep(cfg, gains.matrices, seed=5, recording=ls_path)
-    rt, ls = analyse(read_recording(rt_path)).summary(), analyse(read_recording(ls_path)).summary()
+    rt, ls = (analyse(read_recording(p, skip=(FRAME_TOPIC,))).summary() for p in (rt_path, ls_path))
     assert rt["frames"]["rendered"] == rt["frames"]["received"] == 301 and rt["frames"]["lost"] == 0
     assert rt["velocity_messages"]["received"] == rt["velocity_messages"]["sent"] > 300
     assert rt["velocity_messages"]["crc_errors"] == 0 and rt["velocity_messages"]["gaps"] == 0
