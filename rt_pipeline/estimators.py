@@ -188,6 +188,10 @@ def _annealed_gains(cfg: ExperimentConfig):
     key = _design_key(cfg)
     if key in _ANNEALED_CACHE:
         return _ANNEALED_CACHE[key]
+    stored = load_designed_ladder(key)
+    if stored is not None:
+        _ANNEALED_CACHE[key] = stored
+        return stored
 
     probe = _noise_aware_design(cfg, 0.5)
     if not probe.feasible:
@@ -213,7 +217,89 @@ def _annealed_gains(cfg: ExperimentConfig):
     gains = SwitchedGains.certify([x.matrices for x in designs[:k]], [x.P for x in designs[:k]], rungs[:k],
                                   [x.certified_error_rate for x in designs[:k]], planned)
     _ANNEALED_CACHE[key] = gains
+    store_designed_ladder(key, gains)
     return gains
+
+
+# -- the annealed UIO's ladder on disk: 8-9 s of design, done once per config and code version --------------
+_LADDER_FIELDS = ("A", "C", "D", "K", "Y", "E", "M", "N", "L")
+
+
+def design_cache_dir():
+    """Where designed ladders are kept: ``$RTP_DESIGN_CACHE`` ("off": nowhere), else
+    ``$XDG_CACHE_HOME/rt-pipeline/designs`` (``~/.cache/...``)."""
+    import os
+    from pathlib import Path
+
+    root = os.environ.get("RTP_DESIGN_CACHE")
+    if root == "off":
+        return None
+    if root:
+        return Path(root)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "rt-pipeline" / "designs"
+
+
+def _ladder_file(key: tuple[str, ...]):
+    """The file of a config's ladder: its name hashes the design key, the source of every module the design
+    depends on and the solvers' versions, so a change to any of them designs afresh."""
+    import contextlib
+    import hashlib
+    from importlib import metadata
+    from pathlib import Path
+
+    folder = design_cache_dir()
+    if folder is None:
+        return None
+    core = Path(__file__).resolve().parent / "core"
+    h = hashlib.sha256(repr(key).encode())
+    for source in (Path(__file__), core / "noise_aware.py", core / "switching.py", core / "uio_matrices.py",
+                   core / "lmi_design.py"):
+        h.update(source.read_bytes())
+    for package in ("cvxpy", "clarabel", "scs", "numpy"):
+        with contextlib.suppress(metadata.PackageNotFoundError):
+            h.update(f"{package}={metadata.version(package)}".encode())
+    return folder / f"annealed-{h.hexdigest()[:24]}.npz"
+
+
+def store_designed_ladder(key: tuple[str, ...], gains) -> None:
+    """Write the ladder (npz, no pickle) atomically; a cache that cannot be written is skipped, not an error."""
+    import os
+    import tempfile
+
+    path = _ladder_file(key)
+    if path is None:
+        return
+    arrays = {f"{name}{i}": getattr(m, name) for i, m in enumerate(gains.matrices) for name in _LADDER_FIELDS}
+    arrays |= {f"P{i}": p for i, p in enumerate(gains.P)}
+    for name in ("rates", "certified_rates", "switch_times_s", "mu", "dwell_s"):
+        arrays[name] = np.array(getattr(gains, name), dtype=float)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(tmp, path)
+    except OSError:
+        pass
+
+
+def load_designed_ladder(key: tuple[str, ...]):
+    """The stored ladder of this design key and code version, or None."""
+    from rt_pipeline.core.switching import SwitchedGains
+    from rt_pipeline.core.uio_matrices import ObserverMatrices
+
+    path = _ladder_file(key)
+    if path is None or not path.exists():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            n = len(z["rates"])
+            matrices = tuple(ObserverMatrices(**{name: z[f"{name}{i}"] for name in _LADDER_FIELDS}) for i in range(n))
+            return SwitchedGains(matrices, tuple(z[f"P{i}"] for i in range(n)),
+                                 *(tuple(float(v) for v in z[name]) for name in
+                                   ("rates", "certified_rates", "switch_times_s", "mu", "dwell_s")))
+    except (OSError, KeyError, ValueError):
+        return None  # unreadable: design afresh
 
 
 def _floor_m(design) -> float:

@@ -93,3 +93,31 @@ def test_the_noise_aware_rate_minimises_the_predicted_rms():
     for other in (0.5 * a, 2.0 * a):  # on the model the design measured, the rate is the minimum
         assert predicted_rms_m(other, *slopes, c["initial_error_m"], 3.0, 9.0) > best
     assert c["initial_error_m"] == pytest.approx(0.6, abs=0.05)  # 0.8 m true depth against the 1.4 m guess
+
+
+def test_a_designed_ladder_is_stored_once_and_read_back_exactly(tmp_path, monkeypatch):
+    import dataclasses
+
+    from rt_pipeline import estimators
+
+    monkeypatch.setenv("RTP_DESIGN_CACHE", str(tmp_path))
+    cfg = load_config("exp1_set2")
+    key = estimators._design_key(cfg)
+    estimators._ANNEALED_CACHE.pop(key, None)
+    assert estimators.load_designed_ladder(key) is None
+    designed = estimators._annealed_gains(cfg)
+    files = list(tmp_path.glob("annealed-*.npz"))
+    assert len(files) == 1
+    stored = estimators.load_designed_ladder(key)
+    assert stored.rates == designed.rates and stored.switch_times_s == designed.switch_times_s
+    for a, b in zip(stored.matrices, designed.matrices, strict=True):
+        assert all(np.array_equal(getattr(a, f), getattr(b, f)) for f in estimators._LADDER_FIELDS)
+    assert all(np.array_equal(a, b) for a, b in zip(stored.P, designed.P, strict=True))
+    # another config is another file; "off" keeps nothing
+    other = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, pixel_noise_px=0.5))
+    assert estimators._ladder_file(estimators._design_key(other)) != files[0]
+    monkeypatch.setenv("RTP_DESIGN_CACHE", "off")
+    assert estimators.design_cache_dir() is None and estimators.load_designed_ladder(key) is None
+    files[0].write_bytes(b"not an npz")  # a damaged file is designed afresh, not an error
+    monkeypatch.setenv("RTP_DESIGN_CACHE", str(tmp_path))
+    assert estimators.load_designed_ladder(key) is None
