@@ -17,8 +17,6 @@ import math
 import sys
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -26,7 +24,7 @@ from rt_pipeline.analysis import analyse  # noqa: E402
 from rt_pipeline.config import load_config  # noqa: E402
 from rt_pipeline.estimators import EstimatorUnavailableError, run_on_recording, thesis_kc  # noqa: E402
 from rt_pipeline.experiment import make_gains  # noqa: E402
-from rt_pipeline.io.recorder import read_recording  # noqa: E402
+from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording  # noqa: E402
 from rt_pipeline.launch import run_lockstep  # noqa: E402
 
 KINDS = ("lmi", "noise_aware", "annealed", "ekf")
@@ -66,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = slowed(base, s)
         path = out / f"{args.set}_x{s:g}.mcap"
         run_lockstep(cfg, make_gains(cfg, find_max_beta=False).matrices, seed=args.seed, recording=path)
-        rec = read_recording(path)
+        rec = read_recording(path, skip=(FRAME_TOPIC,))
         a0 = analyse(rec)
         cells = []
         for kind in KINDS:
@@ -75,8 +73,7 @@ def main(argv: list[str] | None = None) -> int:
             except EstimatorUnavailableError:
                 cells.append("n/a")
                 continue
-            a = dataclasses.replace(a0, estimate=run.position, valid=np.all(np.isfinite(run.position), axis=1))
-            cells.append(" / ".join(f"{1000 * v:.1f}" for v in a.rms_m))
+            cells.append(" / ".join(f"{1000 * v:.1f}" for v in run.scored(a0).rms_m))
         lines.append(f"| {s:g} | {1000 * peak_speed_mps(cfg):.1f} | " + " | ".join(cells) + " |")
         print(lines[-1], flush=True)
         path.unlink()

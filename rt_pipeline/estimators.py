@@ -27,7 +27,7 @@ Every estimator has the UIO's interface: ``reset(t, y, x3_hat)``, ``update(t, y,
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -368,6 +368,10 @@ class EstimatorRun:
     update_us: float  # median compute time per frame
     note: str = ""
 
+    def scored(self, recorded):
+        """The recording's ``RunAnalysis`` with this estimator's estimates in place of the workstation's."""
+        return replace(recorded, estimate=self.position, valid=np.all(np.isfinite(self.position), axis=1))
+
 
 def run_on_recording(rec, cfg: ExperimentConfig, kind: str) -> EstimatorRun:
     """The estimator on the recording's own measurements: the tracked pixel of each frame (the tracker is
@@ -505,8 +509,7 @@ def compare(sets: list[str], seeds: int, kinds: tuple[str, ...], out_dir, durati
                     except EstimatorUnavailableError as exc:
                         notes[(name, kind)] = str(exc)
                         continue
-                    a = dataclasses.replace(base, estimate=run.position,
-                                            valid=np.all(np.isfinite(run.position), axis=1))
+                    a = run.scored(base)
                     rows.setdefault((name, kind), []).append(
                         {"rms": a.rms_m, "t5": a.time_to(0.05), "t2": a.time_to(0.02), "us": run.update_us})
                     if k == 0:
