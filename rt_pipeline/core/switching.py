@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rt_pipeline.core.uio import ObserverStatus, UnknownInputObserver, _rows
+from rt_pipeline.core.uio import ObserverStatus, UnknownInputObserver
 from rt_pipeline.core.uio_matrices import ObserverMatrices
 
 
@@ -138,15 +138,12 @@ class SwitchedObserver(UnknownInputObserver):
         super().reset(t, y, x3_hat)
 
     def _take_rung(self, k: int) -> None:
-        m = self.gains.matrices[k]
+        self._load(self.gains.matrices[k])
         x1, x2, x3 = self.x_hat
         y1, y2 = self.y
-        self._N, self._L, self._M = _rows(m.N, (3, 3)), _rows(m.L, (3, 2)), _rows(m.M, (3, 3))
-        self._A, self._E = _rows(m.A, (3, 3)), _rows(m.E, (3, 2))
         E = self._E
         self.z = (x1 + E[0][0] * y1 + E[0][1] * y2, x2 + E[1][0] * y1 + E[1][1] * y2,
                   x3 + E[2][0] * y1 + E[2][1] * y2)
-        self.matrices = m
         self.rung = k
 
     def update(self, t: float, y: Sequence[float], velocity) -> ObserverStatus:

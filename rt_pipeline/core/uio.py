@@ -81,15 +81,10 @@ class UnknownInputObserver:
             raise ValueError(f"hold must be 'linear' or 'zoh', got {hold!r}")
         if x3_limits is not None and not 0.0 < x3_limits[0] < x3_limits[1]:
             raise ValueError(f"x3_limits must satisfy 0 < lo < hi, got {x3_limits}")
-        self.matrices = matrices
         self.substep_s = float(substep_s)
         self.hold = hold
         self.x3_limits = x3_limits
-        self._N = _rows(matrices.N, (3, 3))
-        self._L = _rows(matrices.L, (3, 2))
-        self._M = _rows(matrices.M, (3, 3))
-        self._A = _rows(matrices.A, (3, 3))
-        self._E = _rows(matrices.E, (3, 2))
+        self._load(matrices)
         self._initialised = False
         self.t = 0.0
         self.z = (0.0, 0.0, 0.0)
@@ -106,6 +101,15 @@ class UnknownInputObserver:
         return cls(observer_matrices(A, C, D, K, Y), **options)
 
     # -- set-up ---------------------------------------------------------------------------------------
+    def _load(self, matrices: ObserverMatrices) -> None:
+        """Take the matrices as row tuples (plain floats for the per-step arithmetic)."""
+        self.matrices = matrices
+        self._N = _rows(matrices.N, (3, 3))
+        self._L = _rows(matrices.L, (3, 2))
+        self._M = _rows(matrices.M, (3, 3))
+        self._A = _rows(matrices.A, (3, 3))
+        self._E = _rows(matrices.E, (3, 2))
+
     def reset(self, t: float, y: Sequence[float], x3_hat: float) -> None:
         """Start at time t from the measurement y and a depth guess x3_hat = 1/Z_hat (x_hat = [y1, y2, x3_hat])."""
         if not x3_hat > 0.0:
