@@ -28,7 +28,7 @@ from hw_emulators.scene.renderer import MarkerPose, SceneModel, SceneRenderer, S
 from hw_emulators.scene.scenario import Layout, Scenario
 from rt_pipeline.rt.stats import Histogram
 from rt_pipeline.wire import keys
-from rt_pipeline.wire.messages import FrameHeader, RobotState, WireError, decode
+from rt_pipeline.wire.messages import FrameHeader, RobotState, WireError, decode, robot_state_time
 
 FRAME_RATE_HZ = 30.0
 
@@ -43,30 +43,37 @@ def _quaternion_to_matrix(q: tuple[float, float, float, float]) -> np.ndarray:
 
 
 class _History:
-    """Time-ordered RobotState samples of one stream (bounded); interpolated position and orientation."""
+    """Time-ordered RobotState samples of one stream (bounded), kept as their wire bytes: only the two samples
+    around an interpolation time are decoded (a frame needs a few of the ~70 poses that arrive per frame)."""
 
     def __init__(self, capacity: int = 400) -> None:
         self.t: deque[int] = deque(maxlen=capacity)
-        self.msgs: deque[RobotState] = deque(maxlen=capacity)
+        self.raw: deque[bytes] = deque(maxlen=capacity)
 
-    def add(self, msg: RobotState) -> None:
-        if not self.t or msg.sample_time_ns > self.t[-1]:
-            self.t.append(msg.sample_time_ns)
-            self.msgs.append(msg)
+    def add(self, sample_time_ns: int, data: bytes) -> None:
+        """A validated RobotState message (``robot_state_time``) with its sample time; older ones are dropped."""
+        if not self.t or sample_time_ns > self.t[-1]:
+            self.t.append(sample_time_ns)
+            self.raw.append(data)
 
     @property
     def newest_ns(self) -> int | None:
         return self.t[-1] if self.t else None
 
+    def _msg(self, i: int) -> RobotState:
+        return decode(self.raw[i])  # type: ignore[return-value]  # validated on arrival
+
     def around(self, t_ns: float) -> tuple[RobotState, RobotState, float]:
         ts = self.t
         if t_ns <= ts[0]:
-            return self.msgs[0], self.msgs[0], 0.0
+            first = self._msg(0)
+            return first, first, 0.0
         if t_ns >= ts[-1]:
-            return self.msgs[-1], self.msgs[-1], 0.0
+            last = self._msg(-1)
+            return last, last, 0.0
         i = bisect.bisect_right(ts, t_ns)
         a = (t_ns - ts[i - 1]) / (ts[i] - ts[i - 1])
-        return self.msgs[i - 1], self.msgs[i], a
+        return self._msg(i - 1), self._msg(i), a
 
 
 def _lerp(a: tuple[float, ...], b: tuple[float, ...], s: float) -> tuple[float, ...]:
@@ -201,13 +208,11 @@ class CameraDevice:
     def _drain(self) -> None:
         for sub, history in ((self.camera_truth, self._camera), (self.target_truth, self._target)):
             while (sample := sub.try_recv()) is not None:
+                data = sample.payload.to_bytes()
                 try:
-                    msg = decode(sample.payload.to_bytes())
+                    history.add(robot_state_time(data), data)
                 except WireError:
                     self.bad_messages += 1
-                    continue
-                if isinstance(msg, RobotState):
-                    history.add(msg)
 
     def _camera_pose(self, t_s: float) -> np.ndarray:
         a, b, s = self._camera.around(t_s * 1e9)

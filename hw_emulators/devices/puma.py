@@ -11,7 +11,6 @@ twist of the real camera on ``rtp/puma/true_velocity`` (ground truth for the vel
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 
 from hw_emulators.control.camera_motion import plan_camera_motion
@@ -20,27 +19,10 @@ from hw_emulators.lab import START_ROTATION, LabOptions
 from hw_emulators.models import puma560
 from hw_emulators.scene.scenario import Layout, Scenario
 from rt_pipeline.wire import keys
-from rt_pipeline.wire.messages import CameraVelocity, RobotState
+from rt_pipeline.wire.messages import CameraVelocity, encode_robot_state
 from rt_pipeline.wire.velocity_frame import VelocitySample, encode
 
 VELOCITY_RATE_HZ = 30.0
-
-
-def rotation_to_quaternion(r: tuple[float, ...]) -> tuple[float, float, float, float]:
-    """(w, x, y, z) of a row-major rotation matrix (Shepperd's method)."""
-    m00, m01, m02, m10, m11, m12, m20, m21, m22 = r
-    trace = m00 + m11 + m22
-    if trace > 0.0:
-        s = 2.0 * math.sqrt(trace + 1.0)
-        return (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
-    if m00 > m11 and m00 > m22:
-        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
-        return ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
-    if m11 > m22:
-        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
-        return ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
-    s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
-    return ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
 
 
 class SerialFrames:
@@ -100,13 +82,13 @@ class PumaDevice:
         station = self.station
         station.update(t_ns / 1e9)
         stamp = self.epoch_ns + t_ns
-        rc, pc = station.lab_pose()
-        q_m, qd_m = station.q_measured, station.qd_measured
-        self.state_pub.put(RobotState(self.seq, stamp, q_m, qd_m, pc, rotation_to_quaternion(rc)).encode())
-        r_true, p_true = station.true_pose()
+        config = station.config
+        q_m = station.q_measured
+        self.state_pub.put(encode_robot_state(self.seq, stamp, q_m, station.qd_measured,
+                                              *puma560.camera_position_quaternion(q_m, config.tool_nominal)))
         plant = station.plant
-        self.truth_pub.put(RobotState(self.seq, stamp, plant.q, plant.qd, p_true,
-                                      rotation_to_quaternion(r_true)).encode())
+        self.truth_pub.put(encode_robot_state(self.seq, stamp, plant.q, plant.qd,
+                                              *puma560.camera_position_quaternion(plant.q, config.tool_true)))
         self.seq += 1
         if t_ns >= self._next_velocity_ns:
             v_c, w_c = station.sent_twist()

@@ -18,7 +18,7 @@ from hw_emulators.lab import START_ROTATION, LabOptions
 from hw_emulators.models import two_link
 from hw_emulators.scene.scenario import Layout, Scenario
 from rt_pipeline.wire import keys
-from rt_pipeline.wire.messages import RobotState
+from rt_pipeline.wire.messages import encode_robot_state
 
 IDENTITY = (1.0, 0.0, 0.0, 0.0)
 
@@ -59,7 +59,7 @@ class TwoLinkDevice:
         st = self.station
         if st is None:
             p = self.layout.target_start
-            msg = RobotState(self.seq, stamp, (0.0, 0.0), (0.0, 0.0), p, IDENTITY).encode()
+            msg = encode_robot_state(self.seq, stamp, (0.0, 0.0), (0.0, 0.0), p, IDENTITY)
             self.state_pub.put(msg)
             self.truth_pub.put(msg)
         else:
@@ -67,9 +67,9 @@ class TwoLinkDevice:
             q_m = st.q_measured
             measured = two_link.end_effector_position(q_m, st.params)
             qd_est = st.controller.qd_estimate
-            self.state_pub.put(RobotState(self.seq, stamp, q_m, qd_est, measured, IDENTITY).encode())
-            self.truth_pub.put(RobotState(self.seq, stamp, st.plant.q, st.plant.qd, st.target_position(),
-                                          IDENTITY).encode())
+            self.state_pub.put(encode_robot_state(self.seq, stamp, q_m, qd_est, measured, IDENTITY))
+            self.truth_pub.put(encode_robot_state(self.seq, stamp, st.plant.q, st.plant.qd, st.target_position(),
+                                                  IDENTITY))
         self.seq += 1
 
 

@@ -165,10 +165,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-try:
-    import numba
-except ImportError:  # pragma: no cover - numba is a dependency; without it the kernels run as plain Python
-    numba = None
+from hw_emulators.models.compiled import kernel as _kernel
 
 Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
@@ -311,16 +308,6 @@ class Puma560Parameters:
 # --------------------------------------------------------------------------------------------------------------
 
 Frame = tuple[tuple[float, ...], Vec3]  # (row-major 3x3 rotation as 9 floats, origin)
-
-
-def _kernel(fn):
-    """A per-tick kernel: compiled by numba in nopython mode (machine code cached on disk beside this file, the
-    GIL released), plain Python if numba is missing; ``fn.py_func`` is the Python original either way. Kernels
-    take their constants as numpy arrays and the state as float tuples, and return tuples or arrays."""
-    if numba is None:  # pragma: no cover
-        fn.py_func = fn
-        return fn
-    return numba.njit(cache=True, nogil=True)(fn)
 
 
 def _chain_constants(link_length: Sequence[float], twist_deg: Sequence[float],
@@ -514,6 +501,41 @@ def camera_pose_floats(q: Sequence[float], tool: ToolTransform = DEFAULT_TOOL) -
     """(R_FC row-major, r_cam) only: forward kinematics and the tool, without the Jacobian (about half the cost
     of ``camera_state_floats``), for the per-tick pose streams."""
     return _camera_pose_kernel(_floats(q), _THESIS_CHAIN, tool._mount)  # type: ignore[attr-defined]
+
+
+@_kernel
+def _rotation_quaternion_kernel(r):
+    """(w, x, y, z) of a row-major rotation 9-tuple (Shepperd's method: the largest of w, x, y, z first)."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8]
+    trace = m00 + m11 + m22
+    if trace > 0.0:
+        s = 2.0 * math.sqrt(trace + 1.0)
+        return (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    if m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        return ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+    if m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        return ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
+    s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+    return ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+
+
+def rotation_to_quaternion(r: Sequence[float]) -> tuple[float, float, float, float]:
+    """(w, x, y, z) of a row-major rotation matrix given as 9 floats."""
+    return _rotation_quaternion_kernel(tuple(float(v) for v in r))
+
+
+@_kernel
+def _camera_position_quaternion_kernel(q, chain, mount):
+    rc, pc = _tool_pose_kernel(_frames_kernel(q, chain)[5], mount)
+    return pc, _rotation_quaternion_kernel(rc)
+
+
+def camera_position_quaternion(q: Sequence[float], tool: ToolTransform = DEFAULT_TOOL
+                               ) -> tuple[Vec3, tuple[float, float, float, float]]:
+    """(r_cam, orientation quaternion (w, x, y, z) of R_FC) in one kernel: what the per-tick pose streams carry."""
+    return _camera_position_quaternion_kernel(_floats(q), _THESIS_CHAIN, tool._mount)  # type: ignore[attr-defined]
 
 
 @_kernel
@@ -1131,6 +1153,7 @@ def load_kernels(dynamics: Puma560Dynamics | None = None) -> None:
     d.gravity_floats(q)
     _plant_step_kernel(d._model, d._g, d._inv_width, d._friction_on, q, zero, zero, zero, 1e-3, 1, True)
     camera_pose_floats(q)
+    camera_position_quaternion(q)
     camera_state_floats(q, zero)
 
 

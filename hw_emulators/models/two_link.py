@@ -63,6 +63,8 @@ import math
 import time
 from dataclasses import dataclass
 
+from hw_emulators.models.compiled import kernel
+
 Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
 Mat2 = tuple[tuple[float, float], tuple[float, float]]
@@ -250,6 +252,44 @@ def workspace_centre(params: TwoLinkParameters = DEFAULT_PARAMETERS) -> tuple[fl
 
 
 # ---------------------------------------------------------------------------------------------- the plant
+@kernel
+def _acceleration_kernel(p, q2, w1, w2, tau1, tau2):
+    """qdd = M(q)^-1 (tau - Vm(q, qd) qd - Fd qd - Fs tanh(k qd)) in floats; p = (p1, p2, p3, fd1, fd2, fs1, fs2,
+    k)."""
+    p1, p2, p3, fd1, fd2, fs1, fs2, k = p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7]
+    c2 = math.cos(q2)
+    h = p3 * math.sin(q2)
+    m11 = p1 + 2.0 * p3 * c2
+    m12 = p2 + p3 * c2
+    r1 = tau1 + h * (2.0 * w1 * w2 + w2 * w2) - fd1 * w1 - fs1 * math.tanh(k * w1)
+    r2 = tau2 - h * w1 * w1 - fd2 * w2 - fs2 * math.tanh(k * w2)
+    det = m11 * p2 - m12 * m12
+    return (p2 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
+
+
+@kernel
+def _rk4_kernel(p, q1, q2, w1, w2, tau1, tau2, h, substeps):
+    """``substeps`` classical RK4 steps of h with tau held: (q1, q2, qd1, qd2) after them and the acceleration
+    at the start."""
+    hh = 0.5 * h
+    a0 = b0 = 0.0
+    for i in range(substeps):
+        a1, b1 = _acceleration_kernel(p, q2, w1, w2, tau1, tau2)
+        if i == 0:
+            a0, b0 = a1, b1
+        w1b, w2b = w1 + hh * a1, w2 + hh * b1
+        a2, b2 = _acceleration_kernel(p, q2 + hh * w2, w1b, w2b, tau1, tau2)
+        w1c, w2c = w1 + hh * a2, w2 + hh * b2
+        a3, b3 = _acceleration_kernel(p, q2 + hh * w2b, w1c, w2c, tau1, tau2)
+        w1d, w2d = w1 + h * a3, w2 + h * b3
+        a4, b4 = _acceleration_kernel(p, q2 + h * w2c, w1d, w2d, tau1, tau2)
+        q1 += h / 6.0 * (w1 + 2.0 * (w1b + w1c) + w1d)
+        q2 += h / 6.0 * (w2 + 2.0 * (w2b + w2c) + w2d)
+        w1 += h / 6.0 * (a1 + 2.0 * (a2 + a3) + a4)
+        w2 += h / 6.0 * (b1 + 2.0 * (b2 + b3) + b4)
+    return q1, q2, w1, w2, a0, b0
+
+
 class TwoLinkPlant:
     """The arm as a 1 kHz step object: torque held over the tick (zero-order hold), classic RK4 integration.
 
@@ -271,9 +311,10 @@ class TwoLinkPlant:
         self.dt = float(dt)
         self.substeps = int(substeps)
         self._h = self.dt / self.substeps
-        # Parameters as locals of the hot path.
-        self._p = (params.p1, params.p2, params.p3, params.fd[0], params.fd[1], params.fs[0], params.fs[1],
-                   params.static_friction_slope)
+        # the parameters of the compiled step (floats: one compiled signature)
+        self._p = tuple(float(v) for v in (params.p1, params.p2, params.p3, params.fd[0], params.fd[1],
+                                           params.fs[0], params.fs[1], params.static_friction_slope))
+        _rk4_kernel(self._p, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self._h, 1)  # load (or compile) it before any loop
         self.reset(q0, qd0)
 
     def reset(self, q0: Vec2 = (0.0, 0.0), qd0: Vec2 = (0.0, 0.0), t0: float = 0.0) -> None:
@@ -285,40 +326,13 @@ class TwoLinkPlant:
         self.ticks = 0
         self.last_step_ns = 0
 
-    def _accel(self, q2: float, w1: float, w2: float, tau1: float, tau2: float) -> Vec2:
-        p1, p2, p3, fd1, fd2, fs1, fs2, k = self._p
-        c2 = math.cos(q2)
-        h = p3 * math.sin(q2)
-        m11 = p1 + 2.0 * p3 * c2
-        m12 = p2 + p3 * c2
-        r1 = tau1 + h * (2.0 * w1 * w2 + w2 * w2) - fd1 * w1 - fs1 * math.tanh(k * w1)
-        r2 = tau2 - h * w1 * w1 - fd2 * w2 - fs2 * math.tanh(k * w2)
-        det = m11 * p2 - m12 * m12
-        return (p2 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
-
     def step(self, tau: Vec2) -> Vec2:
         """Advance one tick with the torque ``tau`` (N m) held; returns the new ``q``."""
         start = time.perf_counter_ns()
-        tau1, tau2 = float(tau[0]), float(tau[1])
-        acc = self._accel
-        h = self._h
-        hh = 0.5 * h
-        q1, q2 = self.q
-        w1, w2 = self.qd
-        for i in range(self.substeps):
-            a1, b1 = acc(q2, w1, w2, tau1, tau2)
-            if i == 0:
-                self.qdd = (a1, b1)
-            w1b, w2b = w1 + hh * a1, w2 + hh * b1
-            a2, b2 = acc(q2 + hh * w2, w1b, w2b, tau1, tau2)
-            w1c, w2c = w1 + hh * a2, w2 + hh * b2
-            a3, b3 = acc(q2 + hh * w2b, w1c, w2c, tau1, tau2)
-            w1d, w2d = w1 + h * a3, w2 + h * b3
-            a4, b4 = acc(q2 + h * w2c, w1d, w2d, tau1, tau2)
-            q1 += h / 6.0 * (w1 + 2.0 * (w1b + w1c) + w1d)
-            q2 += h / 6.0 * (w2 + 2.0 * (w2b + w2c) + w2d)
-            w1 += h / 6.0 * (a1 + 2.0 * (a2 + a3) + a4)
-            w2 += h / 6.0 * (b1 + 2.0 * (b2 + b3) + b4)
+        (q1, q2), (w1, w2) = self.q, self.qd
+        q1, q2, w1, w2, a1, b1 = _rk4_kernel(self._p, q1, q2, w1, w2, float(tau[0]), float(tau[1]), self._h,
+                                             self.substeps)
+        self.qdd = (a1, b1)
         self.q = (q1, q2)
         self.qd = (w1, w2)
         self.ticks += 1

@@ -15,7 +15,6 @@ from __future__ import annotations
 import collections
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass
 from typing import Protocol
 
 from rt_pipeline.rt.clock import SimClock
@@ -38,10 +37,15 @@ class _Payload:
         return self._data
 
 
-@dataclass(frozen=True, slots=True)
 class MemorySample:
-    key_expr: str
-    payload: _Payload
+    """A delivered message: ``key_expr`` and ``payload.to_bytes()``, as a zenoh sample (a plain slotted class:
+    some 40 000 are made per run)."""
+
+    __slots__ = ("key_expr", "payload")
+
+    def __init__(self, key_expr: str, payload: _Payload) -> None:
+        self.key_expr = key_expr
+        self.payload = payload
 
 
 class _Subscriber:

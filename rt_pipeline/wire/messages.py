@@ -43,19 +43,32 @@ class RobotState:
     orientation: tuple[float, float, float, float]
 
     def encode(self) -> bytes:
-        n = len(self.q)
-        if len(self.qd) != n or n > 16:
-            raise WireError(f"q and qd must have the same length (<= 16), got {len(self.q)} and {len(self.qd)}")
-        return (_HEADER.pack(self.TYPE, VERSION, self.seq, self.sample_time_ns) + struct.pack("<B", n)
-                + struct.pack(f"<{2 * n + 7}d", *self.q, *self.qd, *self.position, *self.orientation))
+        return encode_robot_state(self.seq, self.sample_time_ns, self.q, self.qd, self.position, self.orientation)
 
     @classmethod
     def _decode(cls, seq: int, t: int, body: bytes) -> RobotState:
         if not body:
             raise WireError("RobotState without a joint count")
         n = body[0]
-        values = _unpack(f"<{2 * n + 7}d", body[1:])
+        if n > 16:
+            raise WireError(f"RobotState with {n} joints (at most 16)")
+        values = _unpack(_ROBOT_STATE_BODY[n], body)[1:]
         return cls(seq, t, values[:n], values[n:2 * n], values[2 * n:2 * n + 3], values[2 * n + 3:])
+
+
+#: RobotState's whole message and its body (joint count, then the doubles) for each joint count, compiled once:
+#: two robots publish two of them every millisecond
+_ROBOT_STATE = tuple(struct.Struct(f"<BBIqB{2 * n + 7}d") for n in range(17))
+_ROBOT_STATE_BODY = tuple(struct.Struct(f"<B{2 * n + 7}d") for n in range(17))
+
+
+def encode_robot_state(seq: int, sample_time_ns: int, q: tuple[float, ...], qd: tuple[float, ...],
+                       position: Vec3, orientation: tuple[float, float, float, float]) -> bytes:
+    """``RobotState(...).encode()`` without building the message object (the robots' 1 kHz streams)."""
+    n = len(q)
+    if len(qd) != n or n > 16:
+        raise WireError(f"q and qd must have the same length (<= 16), got {len(q)} and {len(qd)}")
+    return _ROBOT_STATE[n].pack(RobotState.TYPE, VERSION, seq, sample_time_ns, n, *q, *qd, *position, *orientation)
 
 
 @dataclass(frozen=True, slots=True)
@@ -224,6 +237,17 @@ def peek_header(data: bytes) -> tuple[int, int, int]:
     if version != VERSION:
         raise WireError(f"wire version {version}, expected {VERSION}")
     return kind, seq, t
+
+
+def robot_state_time(data: bytes) -> int:
+    """The sample time of an encoded RobotState, checked (type, version, length) without decoding its values;
+    ``WireError`` for anything else."""
+    kind, _, t = peek_header(data)
+    if kind != RobotState.TYPE:
+        raise WireError(f"message type {kind}, expected a RobotState ({RobotState.TYPE})")
+    if len(data) <= _HEADER.size or data[_HEADER.size] > 16 or len(data) != _ROBOT_STATE[data[_HEADER.size]].size:
+        raise WireError(f"a RobotState of {len(data)} bytes does not match its joint count")
+    return t
 
 
 def decode(data: bytes) -> Message:
