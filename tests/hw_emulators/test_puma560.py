@@ -477,7 +477,7 @@ def test_friction_only_dissipates_and_stays_stable() -> None:
 KERNELS = ("_frames_kernel", "_tool_pose_kernel", "_camera_pose_kernel", "_camera_state_kernel",
            "_joint_rate_kernel", "_cos_sin", "_rne_kernel", "_force_to_parent", "_backward_forces", "_crba_kernel",
            "_friction_kernel", "_gravity_kernel", "_tuple6", "_forward_dynamics_kernel", "_plant_step_kernel",
-           "_cholesky_solve6")
+           "_cholesky_solve6", "_rotation_quaternion_kernel", "_camera_position_quaternion_kernel")
 
 
 def test_per_tick_code_is_compiled() -> None:
@@ -507,7 +507,8 @@ def _kernel_outputs(seed: int) -> list[np.ndarray]:
         out += [dyn.gravity_floats(q), dyn.forward_dynamics_floats(q, qd, tau),
                 dyn.forward_dynamics_floats(q, qd, tau, 1e-3, known), dyn.mass_matrix_floats(q),
                 dyn.inverse_dynamics(q, qd, tau), dyn.friction_floats(qd), sum(pm.camera_pose_floats(q, tool), ()),
-                sum(pm.camera_state_floats(q, qd, tool), ()), jacobian(q),
+                sum(pm.camera_state_floats(q, qd, tool), ()), sum(pm.camera_position_quaternion(q, tool), ()),
+                jacobian(q),
                 np.concatenate(pm.joint_rate_for_camera_twist(q, rng.uniform(-0.1, 0.1, 6), tool)[:1])]
     plant = Puma560Plant(q0=tuple(rng.uniform(-1, 1, 6).tolist()))
     for k in range(200):
@@ -525,3 +526,24 @@ def test_compiled_kernels_match_their_python_source(monkeypatch: pytest.MonkeyPa
     python = _kernel_outputs(3)
     for a, b in zip(compiled, python, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_pose_streams_carry_the_camera_pose_as_a_unit_quaternion(seed: int) -> None:
+    """camera_position_quaternion is camera_pose_floats with R as (w, x, y, z): unit norm, the same rotation back
+    (every branch of Shepperd's method: poses with each of w, x, y, z the largest component)."""
+    rng = np.random.default_rng(seed)
+    tool = ToolTransform(0.15, 0.05, (0.01, -0.02, 0.03), (0.002, 0.001, -0.003))
+    largest = set()
+    for _ in range(200):
+        q = tuple(rng.uniform(-3, 3, 6).tolist())
+        r, p = pm.camera_pose_floats(q, tool)
+        position, (w, x, y, z) = pm.camera_position_quaternion(q, tool)
+        assert position == p
+        assert math.isclose(w * w + x * x + y * y + z * z, 1.0, rel_tol=1e-12)
+        back = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        np.testing.assert_allclose(back, np.reshape(r, (3, 3)), atol=1e-12)
+        largest.add(int(np.argmax(np.abs((w, x, y, z)))))
+    assert largest == {0, 1, 2, 3}

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from hw_emulators.models import two_link
 from hw_emulators.models.two_link import (
     DEFAULT_PARAMETERS,
     TwoLinkParameters,
@@ -228,3 +229,20 @@ def test_paths_of_two_tenths_of_a_metre_fit_around_the_workspace_centre() -> Non
         a = k * math.pi / 36
         q = inverse_kinematics(cx + 0.2 * math.cos(a), cy + 0.2 * math.sin(a))
         assert math.radians(55.0) < q[1] < math.radians(145.0)
+
+
+def test_compiled_step_matches_its_python_source(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The RK4 step is a numba kernel; with the plain-Python originals (``py_func``) 500 ticks under a varying
+    torque, with two substeps, give the same states to rounding."""
+    def run() -> list[tuple[float, ...]]:
+        plant = TwoLinkPlant(dt=1e-3, q0=(0.3, 1.2), qd0=(0.5, -0.4), substeps=2)
+        out = []
+        for k in range(500):
+            plant.step((3.0 * math.sin(0.01 * k), -2.0 * math.cos(0.013 * k)))
+            out.append(plant.q + plant.qd + plant.qdd)
+        return out
+
+    compiled = run()
+    for name in ("_acceleration_kernel", "_rk4_kernel"):
+        monkeypatch.setattr(two_link, name, getattr(two_link, name).py_func)
+    np.testing.assert_allclose(np.array(compiled), np.array(run()), rtol=1e-12, atol=1e-12)

@@ -18,7 +18,9 @@ from rt_pipeline.wire.messages import (
     RobotState,
     WireError,
     decode,
+    encode_robot_state,
     peek_header,
+    robot_state_time,
 )
 
 f64 = st.floats(allow_nan=False, width=64)
@@ -87,3 +89,22 @@ def test_keys() -> None:
     for bad in ("", "a/b", "*", "a b"):
         with pytest.raises(ValueError):
             keys.key(bad, "state")
+
+
+@given(robot_states())
+def test_robot_states_encode_without_the_object_and_peek_their_time(message: RobotState) -> None:
+    data = encode_robot_state(message.seq, message.sample_time_ns, message.q, message.qd, message.position,
+                              message.orientation)
+    assert data == message.encode()
+    assert robot_state_time(data) == message.sample_time_ns
+
+
+def test_robot_state_time_rejects_other_messages_and_wrong_lengths() -> None:
+    state = RobotState(1, 5, (0.1,) * 6, (0.0,) * 6, (0.0, 0.0, 0.8), (1.0, 0.0, 0.0, 0.0)).encode()
+    with pytest.raises(WireError, match="expected a RobotState"):
+        robot_state_time(CameraVelocity(1, 5, (0.0,) * 3, (0.0,) * 3).encode())
+    for bad in (state[:-1], state + b"\0", state[:14], state[:14] + bytes([17]) + state[15:]):
+        with pytest.raises(WireError):
+            robot_state_time(bad)
+    with pytest.raises(WireError, match="q and qd"):
+        encode_robot_state(1, 5, (0.0,) * 2, (0.0,) * 3, (0.0,) * 3, (1.0, 0.0, 0.0, 0.0))
