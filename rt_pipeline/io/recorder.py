@@ -37,7 +37,7 @@ import orjson
 from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
 
-from rt_pipeline.wire.messages import FrameHeader, WireError, decode
+from rt_pipeline.wire.messages import FrameHeader, RobotState, WireError, decode, robot_state_values
 
 FOXGLOVE_RAW_IMAGE = {
     "type": "object",
@@ -56,6 +56,7 @@ FOXGLOVE_RAW_IMAGE = {
     },
 }
 _FIELDS: dict[type, tuple[str, ...]] = {}
+_ROBOT_STATE_TYPE = bytes([RobotState.TYPE])
 _SCHEMAS: dict[type, dict] = {}
 
 
@@ -99,6 +100,17 @@ class Recorder:
 
     def add(self, key: str, data: bytes, log_time_ns: int) -> None:
         """Record one encoded message received at ``log_time_ns``; undecodable bytes are counted, not fatal."""
+        if data[:1] == _ROBOT_STATE_TYPE:  # most messages: straight to the record, without the message object
+            with contextlib.suppress(WireError):
+                seq, t, q, qd, position, orientation = robot_state_values(data)
+                record = {"seq": seq, "sample_time_ns": t, "q": q, "qd": qd, "position": position,
+                          "orientation": orientation, "type": "RobotState"}
+                self._writer.add_message(self._channel(key, "rtp.RobotState", _schema_for(RobotState)),
+                                         log_time=int(log_time_ns), data=orjson.dumps(record), publish_time=t,
+                                         sequence=self._seq[key])
+                self._seq[key] += 1
+                self.counts[key] += 1
+                return
         try:
             msg = decode(data)
         except WireError:

@@ -250,6 +250,17 @@ def robot_state_time(data: bytes) -> int:
     return t
 
 
+def robot_state_values(data: bytes) -> tuple[int, int, tuple[float, ...], tuple[float, ...], Vec3,
+                                             tuple[float, float, float, float]]:
+    """(seq, sample_time_ns, q, qd, position, orientation) of an encoded RobotState in one unpack, without the
+    message object (the recorder's 1 kHz streams); ``WireError`` as ``decode``."""
+    robot_state_time(data)
+    values = _ROBOT_STATE[data[_HEADER.size]].unpack(data)
+    n = values[4]
+    f = values[5:]
+    return values[2], values[3], f[:n], f[n:2 * n], f[2 * n:2 * n + 3], f[2 * n + 3:]
+
+
 def decode(data: bytes) -> Message:
     """Decode any message; for a frame, only the header (the pixels follow at ``FrameHeader.SIZE``)."""
     kind, seq, t = peek_header(data)

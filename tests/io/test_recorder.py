@@ -50,6 +50,9 @@ def test_writer_process_writes_what_the_in_process_writer_writes(tmp_path):
     assert b.run == {"seed": 4} and b.config == {"experiment": {"id": "x"}}
     assert len(b.topics["rtp/puma/state"]) == 701  # the undecodable one is kept too, as base64
     assert b.topics["rtp/puma/state"][-1]["type"] == "raw"
+    first = RobotState(**{k: tuple(v) if isinstance(v, list) else v
+                          for k, v in b.topics["rtp/puma/state"][0].items() if k != "type"})
+    assert first.encode() == msgs[0][1]  # every field of the message, by name, in the record
     assert b.topics["rtp/launcher/control"] == [{"command": "stop"}]
     frames = list(b.frames())
     assert len(frames) == 22 and frames[0][1].shape == (12, 16)
