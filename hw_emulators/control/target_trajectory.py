@@ -33,12 +33,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from hw_emulators.models.compiled import kernel
 from hw_emulators.models.two_link import (
     DEFAULT_PARAMETERS,
     TwoLinkParameters,
+    _ik_kernel,
+    _jacobian_derivative_kernel,
+    _jacobian_kernel,
     inverse_kinematics,
-    jacobian,
-    jacobian_derivative,
+    unreachable_message,
     workspace_centre,
 )
 
@@ -56,11 +59,73 @@ def _point(name: str, value: object) -> Vec2:
         raise ValueError(f"{name} must be a point (x, y) in metres, got {value!r}") from None
 
 
-def _sinc(x: float) -> float:
+@kernel
+def _sinc(x):
     """sin(x) / x with sinc(0) = 1 (Taylor series near 0, exact to double precision)."""
     if abs(x) < 1e-4:
         return 1.0 - x * x / 6.0
     return math.sin(x) / x
+
+
+# -- the paths in closed form, as kernels: (x, y, vx, vy, ax, ay) at t from the path's parameters p ----------
+STATIC, LINE, SPIRAL, ROTATING_LINE = 0, 1, 2, 3
+
+
+@kernel
+def _line_kernel(p, t):
+    x0, y0, direction, a, period = p[0], p[1], p[2], p[3], p[4]
+    k = 2.0 * math.pi / period
+    dx, dy = math.cos(direction), math.sin(direction)
+    s, c = math.sin(k * t), math.cos(k * t)
+    return (x0 + dx * a * s, y0 + dy * a * s, dx * a * k * c, dy * a * k * c, -dx * a * k * k * s,
+            -dy * a * k * k * s)
+
+
+@kernel
+def _spiral_kernel(p, t):
+    """c + r(t) u(t) with r = r0 + rr t, u = (cos(w t + phase), sin(w t + phase)); rr = 0 is the circle."""
+    x0, y0, r0, rr, w, phase = p[0], p[1], p[2], p[3], p[4], p[5]
+    r = r0 + rr * t
+    th = w * t + phase
+    c, s = math.cos(th), math.sin(th)
+    # v = r' u + r w u_perp; a = (r'' - r w^2) u + (2 r' w + r w') u_perp, with r'' = w' = 0.
+    return (x0 + r * c, y0 + r * s, rr * c - r * w * s, rr * s + r * w * c, -r * w * w * c - 2.0 * rr * w * s,
+            -r * w * w * s + 2.0 * rr * w * c)
+
+
+@kernel
+def _rotating_line_kernel(p, t):
+    x0, y0, th0, a, period, w = p[0], p[1], p[2], p[3], p[4], p[5]
+    k = 2.0 * math.pi / period
+    px, py = 0.0, 0.0
+    for rate in (w - k, w + k):
+        half = 0.5 * rate * t
+        g = t * _sinc(half)
+        px += g * math.cos(half + th0)
+        py += g * math.sin(half + th0)
+    gain = 0.5 * a * k
+    th = w * t + th0
+    ux, uy = math.cos(th), math.sin(th)
+    speed = a * k * math.cos(k * t)  # v(t)
+    dspeed = -a * k * k * math.sin(k * t)  # v'(t)
+    return (x0 + gain * px, y0 + gain * py, speed * ux, speed * uy, dspeed * ux - speed * w * uy,
+            dspeed * uy + speed * w * ux)
+
+
+@kernel
+def _path_kernel(kind, p, t):
+    if kind == LINE:
+        return _line_kernel(p, t)
+    if kind == SPIRAL:
+        return _spiral_kernel(p, t)
+    if kind == ROTATING_LINE:
+        return _rotating_line_kernel(p, t)
+    return p[0], p[1], 0.0, 0.0, 0.0, 0.0
+
+
+def _sample(kind: int, p: tuple[float, ...], shift_s: float, t: float) -> PathSample:
+    x, y, vx, vy, ax, ay = _path_kernel(kind, p, float(t) - shift_s)
+    return (x, y), (vx, vy), (ax, ay)
 
 
 @dataclass(frozen=True)
@@ -71,6 +136,7 @@ class StaticPath:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position_m", _point("position_m", self.position_m))
+        object.__setattr__(self, "kernel_params", (STATIC, (*self.position_m, 0.0, 0.0, 0.0, 0.0), 0.0))
 
     def sample(self, t: float) -> PathSample:
         return self.position_m, (0.0, 0.0), (0.0, 0.0)
@@ -89,15 +155,11 @@ class LinePath:
         object.__setattr__(self, "origin_m", _point("origin_m", self.origin_m))
         if not self.period_s > 0.0:
             raise ValueError(f"period_s must be > 0, got {self.period_s}")
+        object.__setattr__(self, "kernel_params", (LINE, (*self.origin_m, float(self.direction_rad),
+                                                          float(self.amplitude_m), float(self.period_s), 0.0), 0.0))
 
     def sample(self, t: float) -> PathSample:
-        k = 2.0 * math.pi / self.period_s
-        dx, dy = math.cos(self.direction_rad), math.sin(self.direction_rad)
-        a = self.amplitude_m
-        s, c = math.sin(k * t), math.cos(k * t)
-        x0, y0 = self.origin_m
-        return ((x0 + dx * a * s, y0 + dy * a * s), (dx * a * k * c, dy * a * k * c),
-                (-dx * a * k * k * s, -dy * a * k * k * s))
+        return _sample(*self.kernel_params, t)
 
 
 @dataclass(frozen=True)
@@ -113,9 +175,11 @@ class CirclePath:
         object.__setattr__(self, "centre_m", _point("centre_m", self.centre_m))
         if self.radius_m < 0.0:
             raise ValueError(f"radius_m must be >= 0, got {self.radius_m}")
+        params = (*self.centre_m, float(self.radius_m), 0.0, float(self.angular_rate_rad_s), float(self.phase_rad))
+        object.__setattr__(self, "kernel_params", (SPIRAL, params, 0.0))
 
     def sample(self, t: float) -> PathSample:
-        return _spiral(self.centre_m, self.radius_m, 0.0, self.angular_rate_rad_s, self.phase_rad, t)
+        return _sample(*self.kernel_params, t)
 
 
 @dataclass(frozen=True)
@@ -132,21 +196,12 @@ class SpiralPath:
         object.__setattr__(self, "centre_m", _point("centre_m", self.centre_m))
         if self.initial_radius_m < 0.0:
             raise ValueError(f"initial_radius_m must be >= 0, got {self.initial_radius_m}")
+        params = (*self.centre_m, float(self.initial_radius_m), float(self.radius_rate_m_s),
+                  float(self.angular_rate_rad_s), float(self.phase_rad))
+        object.__setattr__(self, "kernel_params", (SPIRAL, params, 0.0))
 
     def sample(self, t: float) -> PathSample:
-        return _spiral(self.centre_m, self.initial_radius_m, self.radius_rate_m_s, self.angular_rate_rad_s,
-                       self.phase_rad, t)
-
-
-def _spiral(centre: Vec2, r0: float, rr: float, w: float, phase: float, t: float) -> PathSample:
-    """c + r(t) u(t) with r = r0 + rr t, u = (cos(w t + phase), sin(w t + phase)); rr = 0 is the circle."""
-    r = r0 + rr * t
-    th = w * t + phase
-    c, s = math.cos(th), math.sin(th)
-    x0, y0 = centre
-    # v = r' u + r w u_perp; a = (r'' - r w^2) u + (2 r' w + r w') u_perp, with r'' = w' = 0.
-    return ((x0 + r * c, y0 + r * s), (rr * c - r * w * s, rr * s + r * w * c),
-            (-r * w * w * c - 2.0 * rr * w * s, -r * w * w * s + 2.0 * rr * w * c))
+        return _sample(*self.kernel_params, t)
 
 
 @dataclass(frozen=True)
@@ -171,26 +226,12 @@ class RotatingLinePath:
         object.__setattr__(self, "origin_m", _point("origin_m", self.origin_m))
         if not self.period_s > 0.0:
             raise ValueError(f"period_s must be > 0, got {self.period_s}")
+        object.__setattr__(self, "kernel_params", (ROTATING_LINE, (
+            *self.origin_m, float(self.direction_rad), float(self.amplitude_m), float(self.period_s),
+            float(self.rotation_rate_rad_s)), 0.0))
 
     def sample(self, t: float) -> PathSample:
-        k = 2.0 * math.pi / self.period_s
-        w = self.rotation_rate_rad_s
-        a = self.amplitude_m
-        th0 = self.direction_rad
-        px, py = 0.0, 0.0
-        for rate in (w - k, w + k):
-            half = 0.5 * rate * t
-            g = t * _sinc(half)
-            px += g * math.cos(half + th0)
-            py += g * math.sin(half + th0)
-        gain = 0.5 * a * k
-        th = w * t + th0
-        ux, uy = math.cos(th), math.sin(th)
-        speed = a * k * math.cos(k * t)  # v(t)
-        dspeed = -a * k * k * math.sin(k * t)  # v'(t)
-        x0, y0 = self.origin_m
-        return ((x0 + gain * px, y0 + gain * py), (speed * ux, speed * uy),
-                (dspeed * ux - speed * w * uy, dspeed * uy + speed * w * ux))
+        return _sample(*self.kernel_params, t)
 
 
 TargetPath = StaticPath | LinePath | CirclePath | SpiralPath | RotatingLinePath
@@ -219,45 +260,75 @@ class JointTrajectory:
         p0, _, _ = path.sample(0.0)
         self.start_position_m: Vec2 = p0
         self.initial_joint_position: Vec2 = inverse_kinematics(p0[0], p0[1], elbow, params)
+        # the compiled sample's arguments but t (out_of_reach's tolerance, in the kernel's form)
+        self._constants = (*path.kernel_params, self.start_time_s, self.ramp_time_s, params.arm, elbow == "down",
+                           self.initial_joint_position[0], self.min_elbow_sine, 1e-12 / min(params.link_lengths_m))
+        _joint_reference_kernel(*self._constants, self.start_time_s)  # loads (or compiles) it before any loop
 
     def time_scaling(self, t: float) -> tuple[float, float, float]:
         """(sigma, sigma', sigma'') of the ramp: the path time as a function of t - start_time_s."""
-        tau = t - self.start_time_s
-        T = self.ramp_time_s
-        if tau <= 0.0:
-            return 0.0, 0.0, 0.0
-        if tau >= T:
-            return tau - 0.5 * T, 1.0, 0.0
-        u = tau / T
-        u2 = u * u
-        u3 = u2 * u
-        sigma = T * u3 * u * (2.5 - 3.0 * u + u2)
-        sigma_d = u3 * (10.0 - 15.0 * u + 6.0 * u2)
-        sigma_dd = 30.0 * u2 * (1.0 - u) * (1.0 - u) / T
-        return sigma, sigma_d, sigma_dd
+        return _time_scaling_kernel(float(t), self.start_time_s, self.ramp_time_s)
 
     def cartesian(self, t: float) -> PathSample:
         """The time-scaled world path at t: ((x, y), (vx, vy), (ax, ay)), m, m/s, m/s^2."""
-        sigma, sd, sdd = self.time_scaling(t)
-        p, v, a = self.path.sample(sigma)
-        sd2 = sd * sd
-        return p, (v[0] * sd, v[1] * sd), (a[0] * sd2 + v[0] * sdd, a[1] * sd2 + v[1] * sdd)
+        x, y, vx, vy, ax, ay = _cartesian_kernel(*self.path.kernel_params, self.start_time_s,  # type: ignore[attr-defined]
+                                                 self.ramp_time_s, float(t))
+        return (x, y), (vx, vy), (ax, ay)
 
     def sample(self, t: float) -> tuple[Vec2, Vec2, Vec2]:
         """(q_d, qd_d, qdd_d) at t, rad, rad/s, rad/s^2."""
-        (x, y), (vx, vy), (ax, ay) = self.cartesian(t)
-        params = self.params
-        q1, q2 = inverse_kinematics(x, y, self.elbow, params)
-        ref = self.initial_joint_position[0]
-        q1 += 2.0 * math.pi * round((ref - q1) / (2.0 * math.pi))
-        q = (q1, q2)
-        if abs(math.sin(q2)) < self.min_elbow_sine:
+        q1, q2, qd1, qd2, qdd1, qdd2, x, y, flag = _joint_reference_kernel(
+            *self._constants, float(t))
+        if flag:
+            if flag == _UNREACHABLE:
+                raise ValueError(unreachable_message(x, y, self.params))
             raise ValueError(f"path point ({x:.4f}, {y:.4f}) m is too near a singular configuration (q2 = {q2:.4f})")
-        (j11, j12), (j21, j22) = jacobian(q, params)
-        det = j11 * j22 - j12 * j21
-        qd1 = (j22 * vx - j12 * vy) / det
-        qd2 = (j11 * vy - j21 * vx) / det
-        (k11, k12), (k21, k22) = jacobian_derivative(q, (qd1, qd2), params)
-        bx = ax - (k11 * qd1 + k12 * qd2)
-        by = ay - (k21 * qd1 + k22 * qd2)
-        return q, (qd1, qd2), ((j22 * bx - j12 * by) / det, (j11 * by - j21 * bx) / det)
+        return (q1, q2), (qd1, qd2), (qdd1, qdd2)
+
+
+@kernel
+def _time_scaling_kernel(t, start, T):
+    tau = t - start
+    if tau <= 0.0:
+        return 0.0, 0.0, 0.0
+    if tau >= T:
+        return tau - 0.5 * T, 1.0, 0.0
+    u = tau / T
+    u2 = u * u
+    u3 = u2 * u
+    sigma = T * u3 * u * (2.5 - 3.0 * u + u2)
+    sigma_d = u3 * (10.0 - 15.0 * u + 6.0 * u2)
+    sigma_dd = 30.0 * u2 * (1.0 - u) * (1.0 - u) / T
+    return sigma, sigma_d, sigma_dd
+
+
+@kernel
+def _cartesian_kernel(kind, p, shift, start, T, t):
+    sigma, sd, sdd = _time_scaling_kernel(t, start, T)
+    x, y, vx, vy, ax, ay = _path_kernel(kind, p, sigma - shift)
+    sd2 = sd * sd
+    return x, y, vx * sd, vy * sd, ax * sd2 + vx * sdd, ay * sd2 + vy * sdd
+
+
+_UNREACHABLE, _SINGULAR = 1, 2
+
+
+@kernel
+def _joint_reference_kernel(kind, p, shift, start, T, arm, down, q1_start, min_elbow_sine, reach_tolerance, t):
+    """(q1, q2, qd1, qd2, qdd1, qdd2, x, y, flag) of ``JointTrajectory.sample``; flag 1: (x, y) out of reach,
+    2: too near a singular configuration (the caller raises)."""
+    x, y, vx, vy, ax, ay = _cartesian_kernel(kind, p, shift, start, T, t)
+    q1, q2, c2 = _ik_kernel(x, y, arm, down)
+    if abs(c2) > 1.0 and abs(c2) - 1.0 > reach_tolerance:
+        return q1, q2, 0.0, 0.0, 0.0, 0.0, x, y, _UNREACHABLE
+    q1 += 2.0 * math.pi * round((q1_start - q1) / (2.0 * math.pi))
+    if abs(math.sin(q2)) < min_elbow_sine:
+        return q1, q2, 0.0, 0.0, 0.0, 0.0, x, y, _SINGULAR
+    j11, j12, j21, j22 = _jacobian_kernel(q1, q2, arm)
+    det = j11 * j22 - j12 * j21
+    qd1 = (j22 * vx - j12 * vy) / det
+    qd2 = (j11 * vy - j21 * vx) / det
+    k11, k12, k21, k22 = _jacobian_derivative_kernel(q1, q2, qd1, qd2, arm)
+    bx = ax - (k11 * qd1 + k12 * qd2)
+    by = ay - (k21 * qd1 + k22 * qd2)
+    return q1, q2, qd1, qd2, (j22 * bx - j12 * by) / det, (j11 * by - j21 * bx) / det, x, y, 0

@@ -114,6 +114,9 @@ class TwoLinkParameters:
             raise ValueError(f"link lengths must be > 0 m, got {self.link_lengths_m}")
         if not abs(l1 - l2) < self.nominal_reach_m < l1 + l2:
             raise ValueError(f"nominal_reach_m must lie inside the reach ({abs(l1 - l2)}, {l1 + l2}) m")
+        bx, by, bz = self.base_position_m
+        # the kinematics kernels' constants (not a field: equality, hashing and repr use the fields)
+        object.__setattr__(self, "arm", (l1, l2, bx, by, bz, float(self.base_yaw_rad)))
 
     @property
     def reach_m(self) -> Vec2:
@@ -178,38 +181,92 @@ def kinetic_energy(q: Vec2, qd: Vec2, params: TwoLinkParameters = DEFAULT_PARAME
 
 
 # --------------------------------------------------------------------------------------------- kinematics
+# Kernels on floats with the arm's constants ``arm = (l1, l2, bx, by, bz, base_yaw)`` (``TwoLinkParameters.arm``);
+# the functions below are their public, tuple-level form.
+@kernel
+def _tip_kernel(q1, q2, arm):
+    l1, l2, bx, by, bz, yaw = arm[0], arm[1], arm[2], arm[3], arm[4], arm[5]
+    a1 = q1 + yaw
+    a12 = a1 + q2
+    return bx + l1 * math.cos(a1) + l2 * math.cos(a12), by + l1 * math.sin(a1) + l2 * math.sin(a12), bz
+
+
+@kernel
+def _jacobian_kernel(q1, q2, arm):
+    l1, l2, yaw = arm[0], arm[1], arm[5]
+    a1 = q1 + yaw
+    a12 = a1 + q2
+    c1, s1, c12, s12 = math.cos(a1), math.sin(a1), math.cos(a12), math.sin(a12)
+    return -l1 * s1 - l2 * s12, -l2 * s12, l1 * c1 + l2 * c12, l2 * c12
+
+
+@kernel
+def _jacobian_derivative_kernel(q1, q2, w1, qd2, arm):
+    l1, l2, yaw = arm[0], arm[1], arm[5]
+    a1 = q1 + yaw
+    a12 = a1 + q2
+    w12 = w1 + qd2
+    c1, s1, c12, s12 = math.cos(a1), math.sin(a1), math.cos(a12), math.sin(a12)
+    return -l1 * c1 * w1 - l2 * c12 * w12, -l2 * c12 * w12, -l1 * s1 * w1 - l2 * s12 * w12, -l2 * s12 * w12
+
+
+@kernel
+def _ik_kernel(x, y, arm, down):
+    """(q1, q2, c2) with c2 = cos q2 before clamping to [-1, 1] (|c2| > 1: out of reach); ``down``: elbow down."""
+    l1, l2, bx, by, yaw = arm[0], arm[1], arm[2], arm[3], arm[5]
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    dx, dy = x - bx, y - by
+    xb, yb = cy * dx + sy * dy, -sy * dx + cy * dy  # into the base frame T
+    r2 = xb * xb + yb * yb
+    c2_raw = (r2 - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
+    c2 = c2_raw
+    if abs(c2) > 1.0:
+        c2 = 1.0 if c2 > 0.0 else -1.0
+    s2 = math.sqrt(max(0.0, 1.0 - c2 * c2))
+    if down:
+        s2 = -s2
+    q2 = math.atan2(s2, c2)
+    q1 = math.atan2(yb, xb) - math.atan2(l2 * s2, l1 + l2 * c2)
+    q1 = math.atan2(math.sin(q1), math.cos(q1))
+    return q1, q2, c2_raw
+
+
 def end_effector_position(q: Vec2, params: TwoLinkParameters = DEFAULT_PARAMETERS) -> Vec3:
     """World position (x, y, z) of the tip of link 2 (the target marker), m."""
-    l1, l2 = params.link_lengths_m
-    a1 = q[0] + params.base_yaw_rad
-    a12 = a1 + q[1]
-    bx, by, bz = params.base_position_m
-    return bx + l1 * math.cos(a1) + l2 * math.cos(a12), by + l1 * math.sin(a1) + l2 * math.sin(a12), bz
+    return _tip_kernel(float(q[0]), float(q[1]), params.arm)  # type: ignore[attr-defined]
 
 
 def jacobian(q: Vec2, params: TwoLinkParameters = DEFAULT_PARAMETERS) -> Mat2:
     """Planar Jacobian d(x, y)/dq of the tip in world axes, m/rad (the z row is zero)."""
-    l1, l2 = params.link_lengths_m
-    a1 = q[0] + params.base_yaw_rad
-    a12 = a1 + q[1]
-    c1, s1, c12, s12 = math.cos(a1), math.sin(a1), math.cos(a12), math.sin(a12)
-    return ((-l1 * s1 - l2 * s12, -l2 * s12), (l1 * c1 + l2 * c12, l2 * c12))
+    j11, j12, j21, j22 = _jacobian_kernel(float(q[0]), float(q[1]), params.arm)  # type: ignore[attr-defined]
+    return (j11, j12), (j21, j22)
 
 
 def jacobian_derivative(q: Vec2, qd: Vec2, params: TwoLinkParameters = DEFAULT_PARAMETERS) -> Mat2:
     """Time derivative J_dot(q, qd) of ``jacobian``, m/(rad s)."""
-    l1, l2 = params.link_lengths_m
-    a1 = q[0] + params.base_yaw_rad
-    a12 = a1 + q[1]
-    w1, w12 = qd[0], qd[0] + qd[1]
-    c1, s1, c12, s12 = math.cos(a1), math.sin(a1), math.cos(a12), math.sin(a12)
-    return ((-l1 * c1 * w1 - l2 * c12 * w12, -l2 * c12 * w12), (-l1 * s1 * w1 - l2 * s12 * w12, -l2 * s12 * w12))
+    k11, k12, k21, k22 = _jacobian_derivative_kernel(float(q[0]), float(q[1]), float(qd[0]), float(qd[1]),
+                                                     params.arm)  # type: ignore[attr-defined]
+    return (k11, k12), (k21, k22)
 
 
 def end_effector_velocity(q: Vec2, qd: Vec2, params: TwoLinkParameters = DEFAULT_PARAMETERS) -> Vec3:
     """World velocity (vx, vy, vz) of the tip, m/s (vz = 0: the arm moves in a horizontal plane)."""
     (j11, j12), (j21, j22) = jacobian(q, params)
     return j11 * qd[0] + j12 * qd[1], j21 * qd[0] + j22 * qd[1], 0.0
+
+
+def unreachable_message(x: float, y: float, params: TwoLinkParameters) -> str:
+    l1, l2 = params.link_lengths_m
+    bx, by, _ = params.base_position_m
+    r = math.hypot(x - bx, y - by)
+    return (f"target ({x:.4f}, {y:.4f}) m is unreachable: {r:.4f} m from the base axis, reach is "
+            f"[{abs(l1 - l2):.4f}, {l1 + l2:.4f}] m (link lengths {l1}, {l2} m)")
+
+
+def out_of_reach(c2: float, params: TwoLinkParameters) -> bool:
+    """Whether cos q2 from the law of cosines (``_ik_kernel``) is outside [-1, 1] by more than the boundary
+    tolerance (1e-12 m: on the boundary the two solutions coincide)."""
+    return abs(c2) > 1.0 and abs(c2) - 1.0 > 1e-12 / min(params.link_lengths_m)
 
 
 def inverse_kinematics(x: float, y: float, elbow: str = "up", params: TwoLinkParameters = DEFAULT_PARAMETERS) -> Vec2:
@@ -221,26 +278,9 @@ def inverse_kinematics(x: float, y: float, elbow: str = "up", params: TwoLinkPar
     """
     if elbow not in ("up", "down"):
         raise ValueError(f"elbow must be 'up' or 'down', got {elbow!r}")
-    l1, l2 = params.link_lengths_m
-    bx, by, _ = params.base_position_m
-    cy, sy = math.cos(params.base_yaw_rad), math.sin(params.base_yaw_rad)
-    dx, dy = x - bx, y - by
-    xb, yb = cy * dx + sy * dy, -sy * dx + cy * dy  # into the base frame T
-    r2 = xb * xb + yb * yb
-    c2 = (r2 - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
-    if abs(c2) > 1.0:
-        r = math.sqrt(r2)
-        if abs(c2) - 1.0 > 1e-12 / min(l1, l2):
-            raise ValueError(
-                f"target ({x:.4f}, {y:.4f}) m is unreachable: {r:.4f} m from the base axis, reach is "
-                f"[{abs(l1 - l2):.4f}, {l1 + l2:.4f}] m (link lengths {l1}, {l2} m)")
-        c2 = 1.0 if c2 > 0.0 else -1.0
-    s2 = math.sqrt(max(0.0, 1.0 - c2 * c2))
-    if elbow == "down":
-        s2 = -s2
-    q2 = math.atan2(s2, c2)
-    q1 = math.atan2(yb, xb) - math.atan2(l2 * s2, l1 + l2 * c2)
-    q1 = math.atan2(math.sin(q1), math.cos(q1))
+    q1, q2, c2 = _ik_kernel(float(x), float(y), params.arm, elbow == "down")  # type: ignore[attr-defined]
+    if out_of_reach(c2, params):
+        raise ValueError(unreachable_message(x, y, params))
     return q1, q2
 
 

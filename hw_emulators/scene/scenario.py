@@ -81,6 +81,12 @@ class _ShiftedPath:
     def sample(self, t: float):
         return self.path.sample(t - self.shift_s)
 
+    @property
+    def kernel_params(self) -> tuple:
+        """The path's compiled form (``target_trajectory``: kind, parameters, time shift) with this delay."""
+        kind, p, shift = self.path.kernel_params  # type: ignore[attr-defined]
+        return kind, p, shift + self.shift_s
+
 
 @dataclass(frozen=True)
 class Layout:

@@ -178,3 +178,30 @@ def test_joint_references_are_bounded_for_thesis_sized_target_speeds() -> None:
     for _ in range(200):
         _, qd, qdd = traj.sample(rng.uniform(0.0, 20.0))
         assert max(map(abs, qd)) < 1.0 and max(map(abs, qdd)) < 2.0
+
+
+def test_compiled_references_match_their_python_source(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The paths, the time-scaling, the inverse kinematics and the joint references are numba kernels; with their
+    plain-Python originals (``py_func``) every path family gives the same references over a ramp and after it."""
+    import hw_emulators.control.target_trajectory as tt
+    import hw_emulators.models.two_link as tl
+
+    paths = [StaticPath(CENTRE), LinePath(CENTRE, 0.3, 0.08, 5.0), CirclePath(CENTRE, 0.1, -0.6, 0.2),
+             SpiralPath(CENTRE, 0.04, 0.01, 0.7, 1.0), RotatingLinePath(CENTRE, 0.5, 0.1, 6.0, 0.15)]
+
+    def references() -> np.ndarray:
+        out = []
+        for path in paths:
+            traj = JointTrajectory(path, ramp_time_s=1.0, start_time_s=-1.0)
+            for t in np.linspace(-1.5, 6.0, 151):
+                out.append(sum(traj.sample(float(t)), ()) + sum(traj.cartesian(float(t)), ()))
+        return np.array(out)
+
+    compiled = references()
+    for module, names in ((tt, ("_sinc", "_line_kernel", "_spiral_kernel", "_rotating_line_kernel", "_path_kernel",
+                                "_time_scaling_kernel", "_cartesian_kernel", "_joint_reference_kernel",
+                                "_ik_kernel", "_jacobian_kernel", "_jacobian_derivative_kernel")),
+                          (tl, ("_ik_kernel", "_jacobian_kernel", "_jacobian_derivative_kernel", "_tip_kernel"))):
+        for name in names:
+            monkeypatch.setattr(module, name, getattr(module, name).py_func)
+    np.testing.assert_allclose(compiled, references(), rtol=1e-12, atol=1e-12)
