@@ -69,25 +69,6 @@ class RunResult:
 _PLAN_CACHE: dict = {}
 
 
-class RecorderComponent:
-    """Drains every key into the recording each tick (lockstep); log time = the simulated clock."""
-
-    name = "recorder"
-
-    def __init__(self, bus, recorder: RecorderProcess, clock: SimClock) -> None:
-        self.period_ns = 1_000_000
-        self.start_time_ns = -10**15
-        self.end_time_ns = 10**15
-        self.sub = bus.subscribe_fifo("rtp/**", 1 << 20)
-        self.recorder = recorder
-        self.clock = clock
-
-    def step(self, t_ns: int = 0) -> None:
-        now = self.clock.now_ns()
-        while (sample := self.sub.try_recv()) is not None:
-            self.recorder.add(sample.key_expr, sample.payload.to_bytes(), now)
-
-
 def run_lockstep(cfg: ExperimentConfig, matrices: ObserverMatrices, seed: int = 0,
                  log: list | None = None, recording: Path | None = None, gains: str = "design",
                  faults: tuple = ()) -> RunResult:
@@ -136,9 +117,11 @@ def run_lockstep(cfg: ExperimentConfig, matrices: ObserverMatrices, seed: int = 
     end_ns = devices_end_ns + LOCKSTEP_TAIL_NS
     components += [truth, workstation]
     recorder = None
-    if recording is not None:
+    if recording is not None:  # every message, logged at the simulated time it was published
         recorder = RecorderProcess(recording, cfg.to_dict())
-        components.append(RecorderComponent(bus, recorder, clock))
+        add = recorder.add
+        now = clock.now_ns
+        bus.tap = lambda key, data: add(key, data, now())
     clock.sleep_until(EPOCH_NS + min(c.start_time_ns for c in components[:len(DEVICE_ORDER)]))
     runtime = LockstepRuntime([_GatedComponent(c, EPOCH_NS, devices_end_ns if i < len(DEVICE_ORDER) else None)
                                for i, c in enumerate(components)], clock)
@@ -161,7 +144,6 @@ def run_lockstep(cfg: ExperimentConfig, matrices: ObserverMatrices, seed: int = 
     if faults:
         counters["injected"] = {**frames.injected, **velocities.injected}
     if recorder is not None:
-        components[-1].step()  # the last messages
         recorder.add_metadata("rtp.run", {"mode": "lockstep", "seed": seed, "gains": gains, "t0_ns": EPOCH_NS,
                                           "counters": counters, "loops": {}})
         recorder.close()

@@ -74,9 +74,10 @@ class StationBook:
         sq = 0.0
         worst = self.tracking_error_max
         for a, b in zip(q_d, q_m, strict=True):
-            e = float(a) - b
+            e = a - b
             sq += e * e
-            worst = max(worst, abs(e))
+            if e > worst or -e > worst:
+                worst = abs(e)
         self._tracking_sq += sq / len(q_m)
         self.tracking_error_max = worst
         self.ticks += 1

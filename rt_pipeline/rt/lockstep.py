@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import collections
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Protocol
 
 from rt_pipeline.rt.clock import SimClock
@@ -27,25 +27,22 @@ class Component(Protocol):
     def step(self, t_ns: int) -> None: ...
 
 
-class _Payload:
-    __slots__ = ("_data",)
+class MemorySample:
+    """A delivered message: ``key_expr`` and ``payload.to_bytes()``, as a zenoh sample. It is its own payload
+    (some 40 000 are made per run: one object each, shared by every subscriber)."""
 
-    def __init__(self, data: bytes) -> None:
+    __slots__ = ("_data", "key_expr")
+
+    def __init__(self, key_expr: str, data: bytes) -> None:
+        self.key_expr = key_expr
         self._data = data
+
+    @property
+    def payload(self) -> MemorySample:
+        return self
 
     def to_bytes(self) -> bytes:
         return self._data
-
-
-class MemorySample:
-    """A delivered message: ``key_expr`` and ``payload.to_bytes()``, as a zenoh sample (a plain slotted class:
-    some 40 000 are made per run)."""
-
-    __slots__ = ("key_expr", "payload")
-
-    def __init__(self, key_expr: str, payload: _Payload) -> None:
-        self.key_expr = key_expr
-        self.payload = payload
 
 
 class _Subscriber:
@@ -100,6 +97,9 @@ class MemoryBus:
         self._routes: dict[str, list[_Subscriber]] = {}  # key -> its subscribers, built on first use
         self.published: collections.Counter[str] = collections.Counter()
         self.log: list[tuple[str, bytes]] | None = None  # set to [] to record every message (tests)
+        #: called with (key, bytes) for every message as it is published (the lockstep recorder: its log time is
+        #: the tick's, as for a subscriber drained at the end of the tick, without the queue)
+        self.tap: Callable[[str, bytes], None] | None = None
 
     def publisher(self, key_expr: str) -> _Publisher:
         return _Publisher(self, key_expr)
@@ -123,11 +123,13 @@ class MemoryBus:
         self.published[key_expr] += 1
         if self.log is not None:
             self.log.append((key_expr, data))
+        if self.tap is not None:
+            self.tap(key_expr, data)
         route = self._routes.get(key_expr)
         if route is None:
             route = self._routes[key_expr] = [s for s in self._subscribers if _matches(s.key_expr, key_expr)]
         if route:
-            sample = MemorySample(key_expr, _Payload(data))
+            sample = MemorySample(key_expr, data)
             for sub in route:
                 sub._deliver(sample)
 
