@@ -47,6 +47,7 @@ import math
 import time
 from dataclasses import dataclass
 
+from hw_emulators.models.compiled import kernel
 from hw_emulators.models.two_link import TwoLinkParameters
 
 Vec2 = tuple[float, float]
@@ -99,13 +100,15 @@ class Encoder:
         return (math.floor((q[0] - self.offset_rad[0]) * self._per_rad[0]),
                 math.floor((q[1] - self.offset_rad[1]) * self._per_rad[1]))
 
+    @property
+    def constants(self) -> tuple[float, ...]:
+        """(offset 1, offset 2, counts per rad 1, 2, rad per count 1, 2): ``encoder_kernel``'s constants."""
+        return (*self.offset_rad, *self._per_rad, *self.quantum_rad)
+
     def measure(self, q: Vec2) -> Vec2:
         """The joint angles (rad) the controller sees."""
         self.reads += 1
-        o1, o2 = self.offset_rad
-        k1, k2 = self._per_rad
-        d1, d2 = self.quantum_rad
-        return o1 + math.floor((q[0] - o1) * k1) * d1, o2 + math.floor((q[1] - o2) * k2) * d2
+        return encoder_kernel(float(q[0]), float(q[1]), self.constants)
 
 
 class DifferenceVelocityEstimator:
@@ -143,13 +146,17 @@ class DifferenceVelocityEstimator:
         self._previous = (q1, q2)
         if prev is None:
             return self.velocity
-        inv = 1.0 / self.dt
-        g1, g2 = self.gain
-        v1, v2 = self.velocity
-        v1 += g1 * ((q1 - prev[0]) * inv - v1)
-        v2 += g2 * ((q2 - prev[1]) * inv - v2)
-        self.velocity = (v1, v2)
+        self.velocity = difference_kernel(q1, q2, prev[0], prev[1], self.velocity[0], self.velocity[1],
+                                          self.gain[0], self.gain[1], 1.0 / self.dt)
         return self.velocity
+
+    def absorb(self, q_measured: Vec2, velocity: Vec2) -> None:
+        """Take an update computed elsewhere (a fused tick, with ``difference_kernel`` when there was a previous
+        angle): the angle fed and the estimate."""
+        self.updates += 1
+        if self._previous is not None:
+            self.velocity = velocity
+        self._previous = q_measured
 
 
 @dataclass(frozen=True)
@@ -220,56 +227,93 @@ class RiseController:
         if qd_measured is None:
             qd_measured = self.velocity_estimator.update(q_measured)
         self.qd_estimate = (qd_measured[0], qd_measured[1])
-        a1, a2 = self.gains.alpha1
-        b1, b2 = self.gains.beta
-        k1, k2 = self._k
-        ka1, ka2 = self._k_alpha2
-        e11 = q_d[0] - q_measured[0]
-        e12 = q_d[1] - q_measured[1]
-        e21 = qd_d[0] - qd_measured[0] + a1 * e11
-        e22 = qd_d[1] - qd_measured[1] + a2 * e12
-        if self._e2_0 is None:
-            self._e2_0 = (e21, e22)
-        e201, e202 = self._e2_0
-        dt = self.dt
-        integral = self._integral
-        inc1 = dt * (ka1 * e21 + (b1 if e21 > 0.0 else -b1 if e21 < 0.0 else 0.0))
-        inc2 = dt * (ka2 * e22 + (b2 if e22 > 0.0 else -b2 if e22 < 0.0 else 0.0))
-        i1 = integral[0] + inc1
-        i2 = integral[1] + inc2
-        u1 = k1 * (e21 - e201) + i1
-        u2 = k2 * (e22 - e202) + i2
+        f1 = f2 = 0.0
         ff = self.feedforward_parameters
         if ff is not None:
             if qdd_d is None:
                 raise ValueError("a model feedforward needs qdd_d")
             f1, f2 = _model_torque(ff, q_d, qd_d, qdd_d)
-            u1 += f1
-            u2 += f2
-        lim1, lim2 = self.torque_limit
-        clipped = False
-        if u1 > lim1 or u1 < -lim1:
-            clipped = True
+        e20 = self._e2_0
+        out = rise_kernel(q_d[0], q_d[1], qd_d[0], qd_d[1], q_measured[0], q_measured[1], qd_measured[0],
+                          qd_measured[1], e20 is not None, *(e20 or (0.0, 0.0)), self._integral[0],
+                          self._integral[1], self.constants, ff is not None, f1, f2)
+        self.absorb(out, start)
+        return self.tau
+
+    @property
+    def constants(self) -> tuple[float, ...]:
+        """``rise_kernel``'s constants: alpha1 (2), beta (2), ks + 1 (2), (ks + 1) alpha2 (2), dt, torque limit (2)."""
+        return (*self.gains.alpha1, *self.gains.beta, *self._k, *self._k_alpha2, self.dt, *self.torque_limit)
+
+    def absorb(self, out: tuple, start_ns: int) -> None:
+        """Take one tick's ``rise_kernel`` result: torques, integral, errors, e2(0), clipping counters."""
+        u1, u2, i1, i2, e11, e12, e21, e22, e201, e202, clip1, clip2 = out
+        self._e2_0 = (e201, e202)
+        if clip1:
             self.saturations_per_joint[0] += 1
-            u1 = lim1 if u1 > 0.0 else -lim1
-            if inc1 * u1 > 0.0:  # conditional integration: do not grow into the limit
-                i1 = integral[0]
-        if u2 > lim2 or u2 < -lim2:
-            clipped = True
+        if clip2:
             self.saturations_per_joint[1] += 1
-            u2 = lim2 if u2 > 0.0 else -lim2
-            if inc2 * u2 > 0.0:
-                i2 = integral[1]
-        if clipped:
+        if clip1 or clip2:
             self.saturations += 1
-        integral[0] = i1
-        integral[1] = i2
+        self._integral[0] = i1
+        self._integral[1] = i2
         self.e1 = (e11, e12)
         self.e2 = (e21, e22)
         self.tau = (u1, u2)
         self.ticks += 1
-        self.last_update_ns = time.perf_counter_ns() - start
-        return self.tau
+        self.last_update_ns = time.perf_counter_ns() - start_ns
+
+
+@kernel
+def encoder_kernel(q1, q2, c):
+    """``Encoder.measure``: each angle quantised down to whole counts from the offset; c = ``Encoder.constants``."""
+    o1, o2, k1, k2, d1, d2 = c[0], c[1], c[2], c[3], c[4], c[5]
+    return o1 + math.floor((q1 - o1) * k1) * d1, o2 + math.floor((q2 - o2) * k2) * d2
+
+
+@kernel
+def difference_kernel(q1, q2, p1, p2, v1, v2, g1, g2, inv_dt):
+    """One step of ``DifferenceVelocityEstimator``: backward difference, then the first-order low-pass."""
+    v1 += g1 * ((q1 - p1) * inv_dt - v1)
+    v2 += g2 * ((q2 - p2) * inv_dt - v2)
+    return v1, v2
+
+
+@kernel
+def rise_kernel(q_d1, q_d2, qd_d1, qd_d2, q1, q2, qd1, qd2, has_e20, e201, e202, integral1, integral2, c, has_ff,
+                f1, f2):
+    """One RISE tick (module docstring) on floats: (tau1, tau2, integral1, integral2, e1 (2), e2 (2), e2(0) (2),
+    joint 1 clipped, joint 2 clipped); without ``has_e20`` this tick's e2 becomes e2(0). c =
+    ``RiseController.constants``."""
+    a1, a2, b1, b2, k1, k2, ka1, ka2, dt, lim1, lim2 = c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], \
+        c[9], c[10]
+    e11 = q_d1 - q1
+    e12 = q_d2 - q2
+    e21 = qd_d1 - qd1 + a1 * e11
+    e22 = qd_d2 - qd2 + a2 * e12
+    if not has_e20:
+        e201, e202 = e21, e22
+    inc1 = dt * (ka1 * e21 + (b1 if e21 > 0.0 else -b1 if e21 < 0.0 else 0.0))
+    inc2 = dt * (ka2 * e22 + (b2 if e22 > 0.0 else -b2 if e22 < 0.0 else 0.0))
+    i1 = integral1 + inc1
+    i2 = integral2 + inc2
+    u1 = k1 * (e21 - e201) + i1
+    u2 = k2 * (e22 - e202) + i2
+    if has_ff:
+        u1 += f1
+        u2 += f2
+    clip1 = clip2 = False
+    if u1 > lim1 or u1 < -lim1:
+        clip1 = True
+        u1 = lim1 if u1 > 0.0 else -lim1
+        if inc1 * u1 > 0.0:  # conditional integration: do not grow into the limit
+            i1 = integral1
+    if u2 > lim2 or u2 < -lim2:
+        clip2 = True
+        u2 = lim2 if u2 > 0.0 else -lim2
+        if inc2 * u2 > 0.0:
+            i2 = integral2
+    return u1, u2, i1, i2, e11, e12, e21, e22, e201, e202, clip1, clip2
 
 
 def _model_torque(p: TwoLinkParameters, q: Vec2, qd: Vec2, qdd: Vec2) -> Vec2:

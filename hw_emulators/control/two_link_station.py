@@ -11,10 +11,12 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-from hw_emulators.control.rise import Encoder, RiseController
+from hw_emulators.control.rise import Encoder, RiseController, difference_kernel, encoder_kernel, rise_kernel
 from hw_emulators.control.station import StationBook
 from hw_emulators.control.target_trajectory import JointTrajectory
 from hw_emulators.models import two_link
+from hw_emulators.models.compiled import kernel
+from hw_emulators.models.two_link import _rk4_kernel, _tip_kernel
 
 
 @dataclass(frozen=True)
@@ -41,17 +43,36 @@ class TwoLinkStation(StationBook):
         self.encoder = Encoder(config.counts_per_revolution)
         self.controller = RiseController(dt=config.dt)
         self.q_measured = self.encoder.measure(self.plant.q)
+        self.tip_measured = two_link.end_effector_position(self.q_measured, params)  # the target, from q_measured
+        self.tip_true = self.plant.end_effector_position()  # ... and from the plant (ground truth)
+        velocity = self.controller.velocity_estimator
+        # the fused tick's constants (the parts' own, see _control_tick_kernel)
+        self._constants = (self.encoder.constants, velocity.gain, 1.0 / velocity.dt, self.controller.constants,
+                           *self.plant.constants, params.arm)  # type: ignore[attr-defined]
         self._init_book(config.dt)
 
     def update(self, t: float) -> None:
+        """One tick: the reference, then encoder, velocity estimate, RISE, one plant step and the target's
+        position measured and true, in one compiled call (``_control_tick_kernel``); each part keeps its state
+        and counters as if stepped on its own."""
         start = time.perf_counter_ns()
         q_d, qd_d, _ = self.trajectory.sample(t)
         if self._stop is not None:
             q_d, qd_d = self._stop_setpoint(t)
         self._catch_up(t)
-        q_m = self.encoder.measure(self.plant.q)
-        tau = self.controller.update(q_d, qd_d, q_m)
-        self._apply(tau)
+        plant, controller = self.plant, self.controller
+        velocity = controller.velocity_estimator
+        previous, e20 = velocity._previous, controller.e2_0
+        (q_m, v, rise, state, self.tip_measured, self.tip_true) = _control_tick_kernel(
+            q_d[0], q_d[1], qd_d[0], qd_d[1], *plant.q, *plant.qd, previous is not None,
+            *(previous or (0.0, 0.0)), *velocity.velocity, e20 is not None, *(e20 or (0.0, 0.0)),
+            *controller.integral, *self._constants)
+        self.encoder.reads += 1
+        velocity.absorb(q_m, v)
+        controller.qd_estimate = velocity.velocity
+        controller.absorb(rise, start)
+        self._held_torque = controller.tau
+        plant.absorb(state, start)
         self.q_measured = q_m
         self._close_tick(q_d, q_m, start)
 
@@ -66,3 +87,19 @@ class TwoLinkStation(StationBook):
 
     def target_velocity(self) -> tuple[float, float, float]:
         return self.plant.end_effector_velocity()
+
+
+@kernel
+def _control_tick_kernel(q_d1, q_d2, qd_d1, qd_d2, q1, q2, w1, w2, has_previous, p1, p2, v1, v2, has_e20, e201,
+                         e202, integral1, integral2, encoder, gain, inv_dt, rise, plant_p, h, substeps, arm):
+    """The station's tick after the reference, from its parts' kernels: (q_measured, velocity estimate,
+    ``rise_kernel``'s result, ``_rk4_kernel``'s result, the target's position from q_measured and from the new
+    plant state). The first tick (no previous angle) keeps the estimator's velocity, as
+    ``DifferenceVelocityEstimator`` does."""
+    qm1, qm2 = encoder_kernel(q1, q2, encoder)
+    if has_previous:
+        v1, v2 = difference_kernel(qm1, qm2, p1, p2, v1, v2, gain[0], gain[1], inv_dt)
+    out = rise_kernel(q_d1, q_d2, qd_d1, qd_d2, qm1, qm2, v1, v2, has_e20, e201, e202, integral1, integral2, rise,
+                      False, 0.0, 0.0)
+    state = _rk4_kernel(plant_p, q1, q2, w1, w2, out[0], out[1], h, substeps)
+    return ((qm1, qm2), (v1, v2), out, state, _tip_kernel(qm1, qm2, arm), _tip_kernel(state[0], state[1], arm))

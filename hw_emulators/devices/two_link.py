@@ -64,12 +64,9 @@ class TwoLinkDevice:
             self.truth_pub.put(msg)
         else:
             st.update(t_ns / 1e9)
-            q_m = st.q_measured
-            measured = two_link.end_effector_position(q_m, st.params)
-            qd_est = st.controller.qd_estimate
-            self.state_pub.put(encode_robot_state(self.seq, stamp, q_m, qd_est, measured, IDENTITY))
-            self.truth_pub.put(encode_robot_state(self.seq, stamp, st.plant.q, st.plant.qd, st.target_position(),
-                                                  IDENTITY))
+            self.state_pub.put(encode_robot_state(self.seq, stamp, st.q_measured, st.controller.qd_estimate,
+                                                  st.tip_measured, IDENTITY))
+            self.truth_pub.put(encode_robot_state(self.seq, stamp, st.plant.q, st.plant.qd, st.tip_true, IDENTITY))
         self.seq += 1
 
 

@@ -370,15 +370,25 @@ class TwoLinkPlant:
         """Advance one tick with the torque ``tau`` (N m) held; returns the new ``q``."""
         start = time.perf_counter_ns()
         (q1, q2), (w1, w2) = self.q, self.qd
-        q1, q2, w1, w2, a1, b1 = _rk4_kernel(self._p, q1, q2, w1, w2, float(tau[0]), float(tau[1]), self._h,
-                                             self.substeps)
+        self.absorb(_rk4_kernel(self._p, q1, q2, w1, w2, float(tau[0]), float(tau[1]), self._h, self.substeps),
+                    start)
+        return self.q
+
+    @property
+    def constants(self) -> tuple:
+        """``_rk4_kernel``'s constants: (parameters, step h, substeps)."""
+        return self._p, self._h, self.substeps
+
+    def absorb(self, state: tuple[float, ...], start_ns: int) -> None:
+        """Take one tick's ``_rk4_kernel`` result (q1, q2, qd1, qd2, qdd1, qdd2), computed here or in a fused
+        tick, and count it."""
+        q1, q2, w1, w2, a1, b1 = state
         self.qdd = (a1, b1)
         self.q = (q1, q2)
         self.qd = (w1, w2)
         self.ticks += 1
         self.t = self.t0 + self.ticks * self.dt
-        self.last_step_ns = time.perf_counter_ns() - start
-        return self.q
+        self.last_step_ns = time.perf_counter_ns() - start_ns
 
     def end_effector_position(self) -> Vec3:
         """World position of the target marker at the current state, m."""
