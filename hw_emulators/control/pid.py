@@ -60,6 +60,8 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from hw_emulators.models.compiled import kernel
+
 
 def _vec(name: str, value: Sequence[float] | float, n: int | None = None) -> tuple[float, ...]:
     if isinstance(value, (int, float)):
@@ -115,46 +117,69 @@ class JointPID:
         dt = self.dt
         integral = self.integral
         kp, ki, kd, lim, cap = self.kp, self.ki, self.kd, self.torque_limit, self._integral_cap
-        tau = []
-        errors = []
+        has_ff = tau_feedforward is not None
+        out = [pid_joint_kernel(q_desired[i] - q_measured[i], qd_desired[i] - qd_measured[i],
+                                tau_feedforward[i] if has_ff else 0.0, has_ff, integral[i], kp[i], ki[i], kd[i],
+                                lim[i], cap[i], dt) for i in range(self.n)]
+        errors = tuple(q_desired[i] - q_measured[i] for i in range(self.n))
+        self.absorb(tuple(o[0] for o in out), tuple(o[1] for o in out), errors, tuple(o[2] for o in out),
+                    tuple(o[3] for o in out), t0)
+        return self.last_tau
+
+    @property
+    def constants(self) -> tuple[tuple[float, ...], ...]:
+        """(kp, ki, kd, torque limit, integral cap, (dt,)): ``pid_joint_kernel``'s per-joint constants."""
+        return self.kp, self.ki, self.kd, self.torque_limit, self._integral_cap, (self.dt,)
+
+    def absorb(self, tau: tuple[float, ...], integral: tuple[float, ...], errors: tuple[float, ...],
+               held: tuple[bool, ...], saturated: tuple[bool, ...], start_ns: int) -> None:
+        """Take one tick's ``pid_joint_kernel`` results (computed here or in a fused tick) and count them."""
+        self.integral[:] = integral
         for i in range(self.n):
-            e = q_desired[i] - q_measured[i]
-            errors.append(e)
-            base = kp[i] * e + kd[i] * (qd_desired[i] - qd_measured[i])
-            if tau_feedforward is not None:
-                base += tau_feedforward[i]
-            old = integral[i]
-            new = old + e * dt
-            if new > cap[i]:
-                new = cap[i]
-            elif new < -cap[i]:
-                new = -cap[i]
-            u = base + ki[i] * new
-            limit = lim[i]
-            if u > limit:
-                if e > 0.0:  # integrating would push further into saturation: hold
-                    new = old
-                    self.windup_holds[i] += 1
-                    u = base + ki[i] * new
-                if u > limit:
-                    u = limit
-                    self.saturations[i] += 1
-            elif u < -limit:
-                if e < 0.0:
-                    new = old
-                    self.windup_holds[i] += 1
-                    u = base + ki[i] * new
-                if u < -limit:
-                    u = -limit
-                    self.saturations[i] += 1
-            integral[i] = new
-            tau.append(u)
-        out = tuple(tau)
-        self.last_error = tuple(errors)
-        self.last_tau = out
+            if held[i]:
+                self.windup_holds[i] += 1
+            if saturated[i]:
+                self.saturations[i] += 1
+        self.last_error = errors
+        self.last_tau = tau
         self.ticks += 1
-        self.last_update_ns = time.perf_counter_ns() - t0
-        return out
+        self.last_update_ns = time.perf_counter_ns() - start_ns
+
+
+@kernel
+def pid_joint_kernel(e, e_dot, feedforward, has_feedforward, integral, kp, ki, kd, limit, cap, dt):
+    """One joint of ``JointPID``: (torque, new integral, integrator held, torque clipped).
+
+    The integral of e (rad s) is capped so that its term alone stays within the limit; at the limit the
+    integrator holds when integrating would push further into saturation (anti-windup).
+    """
+    base = kp * e + kd * e_dot
+    if has_feedforward:
+        base += feedforward
+    new = integral + e * dt
+    if new > cap:
+        new = cap
+    elif new < -cap:
+        new = -cap
+    u = base + ki * new
+    held = saturated = False
+    if u > limit:
+        if e > 0.0:  # integrating would push further into saturation: hold
+            new = integral
+            held = True
+            u = base + ki * new
+        if u > limit:
+            u = limit
+            saturated = True
+    elif u < -limit:
+        if e < 0.0:
+            new = integral
+            held = True
+            u = base + ki * new
+        if u < -limit:
+            u = -limit
+            saturated = True
+    return u, new, held, saturated
 
 
 # --------------------------------------------------------------------------------------------------------------

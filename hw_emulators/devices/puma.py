@@ -82,13 +82,10 @@ class PumaDevice:
         station = self.station
         station.update(t_ns / 1e9)
         stamp = self.epoch_ns + t_ns
-        config = station.config
-        q_m = station.q_measured
-        self.state_pub.put(encode_robot_state(self.seq, stamp, q_m, station.qd_measured,
-                                              *puma560.camera_position_quaternion(q_m, config.tool_nominal)))
+        self.state_pub.put(encode_robot_state(self.seq, stamp, station.q_measured, station.qd_measured,
+                                              *station.lab_pose_quaternion))
         plant = station.plant
-        self.truth_pub.put(encode_robot_state(self.seq, stamp, plant.q, plant.qd,
-                                              *puma560.camera_position_quaternion(plant.q, config.tool_true)))
+        self.truth_pub.put(encode_robot_state(self.seq, stamp, plant.q, plant.qd, *station.true_pose_quaternion))
         self.seq += 1
         if t_ns >= self._next_velocity_ns:
             v_c, w_c = station.sent_twist()

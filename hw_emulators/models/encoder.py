@@ -48,6 +48,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+from hw_emulators.models.compiled import kernel
+
 #: Quadrature counts per motor revolution of the PUMA 560 encoders (see the module docstring).
 PUMA560_COUNTS_PER_REV: tuple[int, ...] = (1000, 800, 1000, 1000, 1000, 1000)
 #: Gear ratios (motor turns per joint turn), AKB 1986 via the Robotics Toolbox.
@@ -77,9 +79,9 @@ class Encoder:
 
     def read(self, q: float) -> float:
         """Quantised joint angle (rad) for the true joint angle ``q`` (rad)."""
-        self.counts = n = math.floor(q * self._counts_per_joint_rad + 0.5)
+        self.counts, q_m = quantize_kernel(float(q), self._counts_per_joint_rad, self._joint_rad_per_count)
         self.reads += 1
-        return n * self._joint_rad_per_count
+        return q_m
 
 
 class JointEncoders:
@@ -97,11 +99,14 @@ class JointEncoders:
         self.reads = 0
 
     def read(self, q: Sequence[float]) -> tuple[float, ...]:
-        floor = math.floor
-        counts = tuple(floor(qi * s + 0.5) for qi, s in zip(q, self._scale, strict=True))
+        read = [quantize_kernel(float(qi), s, st) for qi, s, st in zip(q, self._scale, self._step, strict=True)]
+        self.absorb(tuple(c for c, _ in read))
+        return tuple(q_m for _, q_m in read)
+
+    def absorb(self, counts: tuple[int, ...]) -> None:
+        """Take a read computed elsewhere (a fused tick, with ``quantize_kernel``): its counts."""
         self.counts = counts
         self.reads += 1
-        return tuple(n * st for n, st in zip(counts, self._step, strict=True))
 
 
 class BackwardDifferenceVelocity:
@@ -157,11 +162,34 @@ class BackwardDifferenceVelocity:
             if len(self._v) != len(q):
                 self._v = (0.0,) * len(q)
         else:
-            a, inv_dt = self.alpha, self._inv_dt
-            if periods != 1:
-                a = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * self.dt * periods)
-                inv_dt /= periods
-            self._v = tuple(v + a * ((qi - qo) * inv_dt - v) for v, qi, qo in zip(self._v, q, last, strict=True))
+            a, inv_dt = self.gain(periods)
+            self._v = tuple(filtered_difference_kernel(v, qi, qo, a, inv_dt)
+                            for v, qi, qo in zip(self._v, q, last, strict=True))
             self._last = q
         self.updates += 1
         return self._v[0] if scalar else self._v
+
+    def gain(self, periods: int = 1) -> tuple[float, float]:
+        """(filter gain, 1 / time step) for an update ``periods`` sample periods after the last one."""
+        if periods == 1:
+            return self.alpha, self._inv_dt
+        return 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * self.dt * periods), self._inv_dt / periods
+
+    def absorb(self, q_measured: tuple[float, ...], velocity: tuple[float, ...]) -> None:
+        """Take an update of a sequence, computed elsewhere (a fused tick, with ``filtered_difference_kernel``)
+        after at least one earlier update: the angles fed and the estimate."""
+        self._last, self._v, self._scalar = q_measured, velocity, False
+        self.updates += 1
+
+
+@kernel
+def quantize_kernel(q, counts_per_rad, rad_per_count):
+    """(count, measured angle) of one encoder: the count nearest ``q * counts_per_rad`` (halves up)."""
+    n = math.floor(q * counts_per_rad + 0.5)
+    return n, n * rad_per_count
+
+
+@kernel
+def filtered_difference_kernel(v, q, q_last, alpha, inv_dt):
+    """One joint of ``BackwardDifferenceVelocity``: the difference over the step, through the low-pass."""
+    return v + alpha * ((q - q_last) * inv_dt - v)

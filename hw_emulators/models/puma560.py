@@ -1224,12 +1224,22 @@ class Puma560Plant:
     def step(self, tau: Sequence[float]) -> None:
         t0 = time.perf_counter_ns()
         d = self.dynamics
-        self.q, self.qd, self.qdd = _plant_step_kernel(
-            d._model, d._g, d._inv_width, d._friction_on, self.q, self.qd, self.qdd, _floats(tau), self._h,
-            self.substeps, self.integrator == "leapfrog")
+        self.absorb(_plant_step_kernel(d._model, d._g, d._inv_width, d._friction_on, self.q, self.qd, self.qdd,
+                                       _floats(tau), self._h, self.substeps, self.integrator == "leapfrog"), t0)
+
+    @property
+    def constants(self) -> tuple:
+        """``_plant_step_kernel``'s constants: (model, gravity, inverse friction width, friction on, h,
+        substeps, leapfrog)."""
+        d = self.dynamics
+        return d._model, d._g, d._inv_width, d._friction_on, self._h, self.substeps, self.integrator == "leapfrog"
+
+    def absorb(self, state: tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]], start_ns: int) -> None:
+        """Take one tick's ``_plant_step_kernel`` result (q, qd, qdd), computed here or in a fused tick."""
+        self.q, self.qd, self.qdd = state
         self.ticks += 1
         self.time_s = self.ticks * self.dt
-        ns = time.perf_counter_ns() - t0
+        ns = time.perf_counter_ns() - start_ns
         self.last_step_ns = ns
         if ns > self.max_step_ns:
             self.max_step_ns = ns

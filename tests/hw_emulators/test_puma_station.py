@@ -113,3 +113,53 @@ def test_a_loop_that_misses_periods_still_sends_the_true_camera_velocity() -> No
     assert late.held_steps > 400
     scale = float(np.sum(a * b) / np.sum(a * a))  # least-squares gain of the late loop's twist on the steady one
     assert scale == pytest.approx(1.0, abs=0.03), scale
+
+
+@pytest.mark.parametrize("gravity_feedforward", [True, False])
+def test_fused_tick_is_the_parts_stepped_one_by_one(gravity_feedforward: bool) -> None:
+    """Bit for bit over 2.5 s: encoders, both velocity estimates, the PID (a start error large enough to clip a
+    wrist joint and hold its integrator), the plant, missed periods (the torque held, the velocities differenced
+    over the periods that passed) and the two published poses."""
+    from dataclasses import replace
+
+    from hw_emulators.control.pid import Puma560JointController
+    from hw_emulators.models.encoder import BackwardDifferenceVelocity, JointEncoders
+
+    cfg = load_config("exp1_set4")
+    plan = plan_camera_motion(cfg.camera_motion.twist, 2.5, START, pm.DOWNWARD_START_Q, pm.DEFAULT_TOOL)
+    config = PumaStationConfig(gains=replace(PumaStationConfig().gains, gravity_feedforward=gravity_feedforward))
+    station = PumaStation(config, plan)
+    q_plan = station.plant.q
+    start = tuple(v + (0.4 if i == 4 else 0.0) for i, v in enumerate(q_plan))
+    station.plant.reset(start)
+    plant = pm.Puma560Plant(config.params, dt=config.dt, q0=start)
+    encoders = JointEncoders(config.encoder_counts, config.params.gear_ratio)
+    control = BackwardDifferenceVelocity(config.dt, config.control_velocity_cutoff_hz, n_joints=6)
+    sent = BackwardDifferenceVelocity(config.dt, config.sent_velocity_cutoff_hz, n_joints=6)
+    controller = Puma560JointController(config.dt, pm.Puma560Dynamics(config.params).gravity_floats, config.gains)
+    q0 = encoders.read(q_plan)  # the station's estimates start from the plan's first pose
+    control.update(q0)
+    sent.update(q0)
+    held, last = (0.0,) * 6, None
+    for k, t in enumerate(plan.t[:2500]):
+        if k % 400 in (398, 399):  # two missed periods now and then
+            continue
+        station.update(float(t))
+        periods = 1 if last is None else k - last
+        for _ in range(periods - 1):
+            plant.step(held)
+        q_d, qd_d, _ = plan.sample(float(t))
+        q_m = encoders.read(plant.q)
+        qd_m, qd_s = control.update(q_m, periods), sent.update(q_m, periods)
+        held = controller.update(q_d, qd_d, q_m, qd_m)
+        plant.step(held)
+        last = k
+        assert station.q_measured == q_m and station.qd_measured == qd_m and station.qd_sent == qd_s
+        assert station.plant.q == plant.q and station.plant.qd == plant.qd and station.plant.qdd == plant.qdd
+        assert station.controller.pid.last_tau == held and station.encoders.counts == encoders.counts
+        assert station.lab_pose_quaternion == pm.camera_position_quaternion(q_m, config.tool_nominal)
+        assert station.true_pose_quaternion == pm.camera_position_quaternion(plant.q, config.tool_true)
+    pid = station.controller.pid
+    assert pid.saturations == controller.pid.saturations and sum(pid.saturations) > 0
+    assert pid.windup_holds == controller.pid.windup_holds and pid.integral == controller.pid.integral
+    assert station.held_steps == 2 * 6
