@@ -5,9 +5,10 @@
 One tick = encoder read of the true joints, filtered backward-difference velocity, PID with gravity feedforward
 g(q_desired), one plant step (AKB dynamics with friction, CRBA + RNE + Cholesky, leapfrog). The pieces are also
 timed on their own, and so is the camera pose and twist from the measured joints (``camera_state_floats``) that
-the device publishes. The desired motion is a slow sinusoid around ``DOWNWARD_START_Q``. Goal: a tick under
-250 us median. Timings are per tick in microseconds (time.perf_counter_ns), tight loop, no sleeping; this is a
-shared 2-core machine, so look at medians and p90.
+the device publishes. The desired motion is a slow sinusoid around ``DOWNWARD_START_Q``. The parts are the
+classes, one call each; the loop runs them fused in one compiled call, ``PumaStation.update``, timed last on a
+planned camera motion. Goal: that tick under 250 us median. Timings are per tick in microseconds
+(time.perf_counter_ns), tight loop, no sleeping; this is a shared 2-core machine, so look at medians and p90.
 """
 
 from __future__ import annotations
@@ -72,7 +73,32 @@ def run(ticks: int) -> dict[str, dict]:
             parts["pid+gravity"].append(t3 - t2)
             parts["plant"].append(t4 - t3)
             parts["camera_state"].append(t5 - t4)
-    return {name: summary(v) for name, v in parts.items()}
+    out = {name: summary(v) for name, v in parts.items()}
+    out["station"] = station_tick(ticks)
+    return out
+
+
+def station_tick(ticks: int) -> dict:
+    """``PumaStation.update``, what the 1 kHz loop runs: the plan's sample and the parts above in one compiled
+    call, with the two published camera poses; the camera moving as in Experiment I set 1."""
+    from hw_emulators.control.camera_motion import plan_camera_motion
+    from hw_emulators.control.puma_station import PumaStation, PumaStationConfig
+    from hw_emulators.models.puma560 import tool_pose
+    from rt_pipeline.config import load_config
+
+    cfg = load_config("exp1_set1")
+    start = tool_pose(DOWNWARD_START_Q, DEFAULT_TOOL)
+    plan = plan_camera_motion(cfg.camera_motion.twist, (ticks + 200) * DT, start, DOWNWARD_START_Q, DEFAULT_TOOL)
+    station = PumaStation(PumaStationConfig(), plan)
+    perf = time.perf_counter_ns
+    samples = []
+    gc.collect()
+    for k, t in enumerate(plan.t[:ticks + 200]):
+        t0 = perf()
+        station.update(float(t))
+        if k >= 200:
+            samples.append(perf() - t0)
+    return summary(samples)
 
 
 def main() -> int:
@@ -85,12 +111,13 @@ def main() -> int:
     print(f"{'part':<34}{'median':>9}{'p90':>9}{'p99':>9}")
     labels = {"tick": "tick = encoder+velocity+PID+plant", "encoder": "  encoder read (6 joints)",
               "velocity": "  velocity estimate", "pid+gravity": "  PID + gravity feedforward",
-              "plant": "  plant step (FD + leapfrog)", "camera_state": "camera pose + twist (extra)"}
+              "plant": "  plant step (FD + leapfrog)", "camera_state": "camera pose + twist (extra)",
+              "station": "PumaStation.update (one kernel)"}
     for name, r in results.items():
         print(f"{labels[name]:<34}{r['median_us']:9.1f}{r['p90_us']:9.1f}{r['p99_us']:9.1f}")
     goal = 250.0
-    ok = results["tick"]["median_us"] < goal
-    print(f"goal: tick median < {goal:.0f} us: {'met' if ok else 'NOT met'}")
+    ok = results["station"]["median_us"] < goal
+    print(f"goal: PumaStation.update median < {goal:.0f} us: {'met' if ok else 'NOT met'}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
     return 0

@@ -3,8 +3,10 @@ filtered difference velocity) and one RK4 plant step.
 
     .venv/bin/python benchmarks/bench_two_link.py [--ticks N] [--json PATH]
 
-Goal: median below 50 us per tick (the 1 kHz loop also has to publish state). Prints the median and p90 of the
-whole tick and of each part, timed tick by tick with perf_counter_ns (the timer itself costs well under 1 us).
+Goal: median below 50 us per tick (the 1 kHz loop also has to publish state), for the station's tick
+(``TwoLinkStation.update``: the parts in one compiled call after the reference), timed after the parts. Prints
+the median and p90 of the whole tick and of each part, timed tick by tick with perf_counter_ns (the timer itself
+costs well under 1 us).
 This is a shared 2-core machine: medians are reliable, maxima are host noise.
 """
 
@@ -22,6 +24,7 @@ sys.path.insert(0, str(ROOT))
 
 from hw_emulators.control.rise import Encoder, RiseController  # noqa: E402
 from hw_emulators.control.target_trajectory import CirclePath, JointTrajectory  # noqa: E402
+from hw_emulators.control.two_link_station import TwoLinkStation, TwoLinkStationConfig  # noqa: E402
 from hw_emulators.models.two_link import DEFAULT_PARAMETERS, TwoLinkPlant, workspace_centre  # noqa: E402
 
 
@@ -67,6 +70,17 @@ def bench(ticks: int, warmup: int = 500) -> dict:
     result["tick_mean_without_part_timers_us"] = untimed_mean
     result["ticks"] = ticks
     result["saturations"] = controller.saturations
+    # what the 1 kHz loop runs: the same parts in one compiled call after the reference
+    station = TwoLinkStation(TwoLinkStationConfig(dt=dt, ramp_time_s=1.0), DEFAULT_PARAMETERS,
+                             CirclePath(workspace_centre(), 0.1, 0.75))
+    samples = []
+    for k in range(warmup + ticks):
+        t0 = clock()
+        station.update(-1.0 + k * dt)
+        if k >= warmup:
+            samples.append((clock() - t0) / 1e3)
+    result["station"] = {"median_us": statistics.median(samples), "p90_us": quantile(samples, 0.9),
+                         "p99_us": quantile(samples, 0.99)}
     return result
 
 
@@ -77,12 +91,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     result = bench(args.ticks)
     print(f"two-link tick over {args.ticks} ticks (us):")
-    for name in ("tick", "trajectory", "encoder", "rise+velocity", "plant"):
+    for name in ("tick", "trajectory", "encoder", "rise+velocity", "plant", "station"):
         r = result[name]
         print(f"  {name:14s} median {r['median_us']:6.1f}  p90 {r['p90_us']:6.1f}  p99 {r['p99_us']:6.1f}")
     print(f"  loop mean without part timers: {result['tick_mean_without_part_timers_us']:.1f} us")
-    goal = result["tick"]["median_us"] < 50.0
-    print(f"goal median < 50 us: {'met' if goal else 'NOT met'}")
+    goal = result["station"]["median_us"] < 50.0
+    print(f"goal: station tick (TwoLinkStation.update, one kernel after the reference) median < 50 us: "
+          f"{'met' if goal else 'NOT met'}")
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
     return 0 if goal else 1

@@ -38,7 +38,8 @@ so joint angle = motor angle, no gear ratio), default 2^18 counts per revolution
 thesis does not give it), and a backward difference of the measured angle through a first-order low-pass filter
 (default cut-off 100 Hz), as a Qmotor loop computes joint velocities.
 
-Pure module, plain floats; ``update`` costs a few microseconds.
+Pure module, plain floats; the per-tick arithmetic is in compiled kernels (``encoder_kernel``,
+``difference_kernel``, ``rise_kernel``), which the two-link station also runs fused in one call.
 """
 
 from __future__ import annotations

@@ -25,7 +25,8 @@ state, whereas joining a *moving* path exactly needs a re-plan towards the path'
 depends on the plan; the time-scaling joins exactly, is a closed form of t (deterministic, no state), and costs
 one polynomial per sample.
 
-Pure module, plain floats (one ``JointTrajectory.sample`` is a few microseconds).
+Pure module, plain floats. The paths and the joint references are compiled kernels (one
+``JointTrajectory.sample`` is one call, about 2.5 us); each path's ``kernel_params`` are its kernel's form.
 """
 
 from __future__ import annotations

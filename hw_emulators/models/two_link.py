@@ -337,8 +337,8 @@ class TwoLinkPlant:
     the published friction; with ``static_friction_slope`` above about 100 s/rad use more substeps). Attributes
     ``q``, ``qd`` (tuples, rad and rad/s), ``qdd`` (last acceleration at the start of the tick), ``t`` (s),
     ``ticks``, ``last_step_ns`` (self-timing). Measured: kinetic energy drift without torque or friction
-    about 1e-13 relative over 10 s at 1 ms (``tests/hw_emulators/test_two_link.py``); one step
-    4-7 us (``benchmarks/bench_two_link.py``).
+    about 1e-13 relative over 10 s at 1 ms (``tests/hw_emulators/test_two_link.py``); one step, a compiled kernel
+    (``_rk4_kernel``), 2.5 us (``benchmarks/bench_two_link.py``).
     """
 
     def __init__(self, params: TwoLinkParameters = DEFAULT_PARAMETERS, dt: float = 1e-3, q0: Vec2 = (0.0, 0.0),
