@@ -118,12 +118,12 @@ class JointPID:
         integral = self.integral
         kp, ki, kd, lim, cap = self.kp, self.ki, self.kd, self.torque_limit, self._integral_cap
         has_ff = tau_feedforward is not None
-        out = [pid_joint_kernel(q_desired[i] - q_measured[i], qd_desired[i] - qd_measured[i],
-                                tau_feedforward[i] if has_ff else 0.0, has_ff, integral[i], kp[i], ki[i], kd[i],
-                                lim[i], cap[i], dt) for i in range(self.n)]
         errors = tuple(q_desired[i] - q_measured[i] for i in range(self.n))
-        self.absorb(tuple(o[0] for o in out), tuple(o[1] for o in out), errors, tuple(o[2] for o in out),
-                    tuple(o[3] for o in out), t0)
+        tau, new_integral, held, saturated = zip(*(
+            pid_joint_kernel(errors[i], qd_desired[i] - qd_measured[i], tau_feedforward[i] if has_ff else 0.0,
+                             has_ff, integral[i], kp[i], ki[i], kd[i], lim[i], cap[i], dt) for i in range(self.n)),
+            strict=True)
+        self.absorb(tau, new_integral, errors, held, saturated, t0)
         return self.last_tau
 
     @property

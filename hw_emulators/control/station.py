@@ -65,11 +65,6 @@ class StationBook:
         self.held_steps += periods - 1
         return periods
 
-    def _apply(self, tau: Sequence[float]) -> None:
-        """This period's torque: one plant step, and held through any periods missed after it."""
-        self._held_torque = tau
-        self.plant.step(tau)
-
     def _close_tick(self, q_d: Sequence[float], q_m: Sequence[float], start_ns: int) -> None:
         sq = 0.0
         worst = self.tracking_error_max

@@ -261,9 +261,9 @@ class JointTrajectory:
         p0, _, _ = path.sample(0.0)
         self.start_position_m: Vec2 = p0
         self.initial_joint_position: Vec2 = inverse_kinematics(p0[0], p0[1], elbow, params)
-        # the compiled sample's arguments but t (out_of_reach's tolerance, in the kernel's form)
+        # the compiled sample's arguments but t
         self._constants = (*path.kernel_params, self.start_time_s, self.ramp_time_s, params.arm, elbow == "down",
-                           self.initial_joint_position[0], self.min_elbow_sine, 1e-12 / min(params.link_lengths_m))
+                           self.initial_joint_position[0], self.min_elbow_sine)
         _joint_reference_kernel(*self._constants, self.start_time_s)  # loads (or compiles) it before any loop
 
     def time_scaling(self, t: float) -> tuple[float, float, float]:
@@ -315,12 +315,12 @@ _UNREACHABLE, _SINGULAR = 1, 2
 
 
 @kernel
-def _joint_reference_kernel(kind, p, shift, start, T, arm, down, q1_start, min_elbow_sine, reach_tolerance, t):
+def _joint_reference_kernel(kind, p, shift, start, T, arm, down, q1_start, min_elbow_sine, t):
     """(q1, q2, qd1, qd2, qdd1, qdd2, x, y, flag) of ``JointTrajectory.sample``; flag 1: (x, y) out of reach,
     2: too near a singular configuration (the caller raises)."""
     x, y, vx, vy, ax, ay = _cartesian_kernel(kind, p, shift, start, T, t)
-    q1, q2, c2 = _ik_kernel(x, y, arm, down)
-    if abs(c2) > 1.0 and abs(c2) - 1.0 > reach_tolerance:
+    q1, q2, reachable = _ik_kernel(x, y, arm, down)
+    if not reachable:
         return q1, q2, 0.0, 0.0, 0.0, 0.0, x, y, _UNREACHABLE
     q1 += 2.0 * math.pi * round((q1_start - q1) / (2.0 * math.pi))
     if abs(math.sin(q2)) < min_elbow_sine:

@@ -521,11 +521,6 @@ def _rotation_quaternion_kernel(r):
     return ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
 
 
-def rotation_to_quaternion(r: Sequence[float]) -> tuple[float, float, float, float]:
-    """(w, x, y, z) of a row-major rotation matrix given as 9 floats."""
-    return _rotation_quaternion_kernel(tuple(float(v) for v in r))
-
-
 @_kernel
 def _camera_position_quaternion_kernel(q, chain, mount):
     rc, pc = _tool_pose_kernel(_frames_kernel(q, chain)[5], mount)

@@ -212,15 +212,17 @@ def _jacobian_derivative_kernel(q1, q2, w1, qd2, arm):
 
 @kernel
 def _ik_kernel(x, y, arm, down):
-    """(q1, q2, c2) with c2 = cos q2 before clamping to [-1, 1] (|c2| > 1: out of reach); ``down``: elbow down."""
+    """(q1, q2, reachable); ``down``: elbow down. Out of reach: cos q2 from the law of cosines is outside [-1, 1]
+    by more than a tolerance of 1e-12 m (on the boundary the two solutions coincide, and c2 is clamped)."""
     l1, l2, bx, by, yaw = arm[0], arm[1], arm[2], arm[3], arm[5]
     cy, sy = math.cos(yaw), math.sin(yaw)
     dx, dy = x - bx, y - by
     xb, yb = cy * dx + sy * dy, -sy * dx + cy * dy  # into the base frame T
     r2 = xb * xb + yb * yb
-    c2_raw = (r2 - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
-    c2 = c2_raw
+    c2 = (r2 - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
+    reachable = True
     if abs(c2) > 1.0:
+        reachable = abs(c2) - 1.0 <= 1e-12 / min(l1, l2)
         c2 = 1.0 if c2 > 0.0 else -1.0
     s2 = math.sqrt(max(0.0, 1.0 - c2 * c2))
     if down:
@@ -228,7 +230,7 @@ def _ik_kernel(x, y, arm, down):
     q2 = math.atan2(s2, c2)
     q1 = math.atan2(yb, xb) - math.atan2(l2 * s2, l1 + l2 * c2)
     q1 = math.atan2(math.sin(q1), math.cos(q1))
-    return q1, q2, c2_raw
+    return q1, q2, reachable
 
 
 def end_effector_position(q: Vec2, params: TwoLinkParameters = DEFAULT_PARAMETERS) -> Vec3:
@@ -263,12 +265,6 @@ def unreachable_message(x: float, y: float, params: TwoLinkParameters) -> str:
             f"[{abs(l1 - l2):.4f}, {l1 + l2:.4f}] m (link lengths {l1}, {l2} m)")
 
 
-def out_of_reach(c2: float, params: TwoLinkParameters) -> bool:
-    """Whether cos q2 from the law of cosines (``_ik_kernel``) is outside [-1, 1] by more than the boundary
-    tolerance (1e-12 m: on the boundary the two solutions coincide)."""
-    return abs(c2) > 1.0 and abs(c2) - 1.0 > 1e-12 / min(params.link_lengths_m)
-
-
 def inverse_kinematics(x: float, y: float, elbow: str = "up", params: TwoLinkParameters = DEFAULT_PARAMETERS) -> Vec2:
     """Joint angles (q1, q2) that put the tip at world (x, y); q1 in (-pi, pi].
 
@@ -278,8 +274,8 @@ def inverse_kinematics(x: float, y: float, elbow: str = "up", params: TwoLinkPar
     """
     if elbow not in ("up", "down"):
         raise ValueError(f"elbow must be 'up' or 'down', got {elbow!r}")
-    q1, q2, c2 = _ik_kernel(float(x), float(y), params.arm, elbow == "down")  # type: ignore[attr-defined]
-    if out_of_reach(c2, params):
+    q1, q2, reachable = _ik_kernel(float(x), float(y), params.arm, elbow == "down")  # type: ignore[attr-defined]
+    if not reachable:
         raise ValueError(unreachable_message(x, y, params))
     return q1, q2
 

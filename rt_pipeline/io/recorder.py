@@ -101,8 +101,11 @@ class Recorder:
     def add(self, key: str, data: bytes, log_time_ns: int) -> None:
         """Record one encoded message received at ``log_time_ns``; undecodable bytes are counted, not fatal."""
         if data[:1] == _ROBOT_STATE_TYPE:  # most messages: straight to the record, without the message object
-            with contextlib.suppress(WireError):
+            try:
                 seq, t, q, qd, position, orientation = robot_state_values(data)
+            except WireError:
+                pass  # not a valid RobotState: the general path below records it as what it is
+            else:
                 record = {"seq": seq, "sample_time_ns": t, "q": q, "qd": qd, "position": position,
                           "orientation": orientation, "type": "RobotState"}
                 self._writer.add_message(self._channel(key, "rtp.RobotState", _schema_for(RobotState)),

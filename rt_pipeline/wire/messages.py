@@ -52,14 +52,19 @@ class RobotState:
         n = body[0]
         if n > 16:
             raise WireError(f"RobotState with {n} joints (at most 16)")
-        values = _unpack(_ROBOT_STATE_BODY[n], body)[1:]
-        return cls(seq, t, values[:n], values[n:2 * n], values[2 * n:2 * n + 3], values[2 * n + 3:])
+        return cls(seq, t, *_state_fields(n, _unpack(_ROBOT_STATE_BODY[n], body)[1:]))
 
 
 #: RobotState's whole message and its body (joint count, then the doubles) for each joint count, compiled once:
 #: two robots publish two of them every millisecond
 _ROBOT_STATE = tuple(struct.Struct(f"<BBIqB{2 * n + 7}d") for n in range(17))
 _ROBOT_STATE_BODY = tuple(struct.Struct(f"<B{2 * n + 7}d") for n in range(17))
+
+
+def _state_fields(n: int, f: tuple[float, ...]) -> tuple[tuple[float, ...], tuple[float, ...], Vec3,
+                                                         tuple[float, float, float, float]]:
+    """(q, qd, position, orientation) from a RobotState's doubles, n joints."""
+    return f[:n], f[n:2 * n], f[2 * n:2 * n + 3], f[2 * n + 3:]  # type: ignore[return-value]
 
 
 def encode_robot_state(seq: int, sample_time_ns: int, q: tuple[float, ...], qd: tuple[float, ...],
@@ -256,9 +261,7 @@ def robot_state_values(data: bytes) -> tuple[int, int, tuple[float, ...], tuple[
     message object (the recorder's 1 kHz streams); ``WireError`` as ``decode``."""
     robot_state_time(data)
     values = _ROBOT_STATE[data[_HEADER.size]].unpack(data)
-    n = values[4]
-    f = values[5:]
-    return values[2], values[3], f[:n], f[n:2 * n], f[2 * n:2 * n + 3], f[2 * n + 3:]
+    return values[2], values[3], *_state_fields(values[4], values[5:])
 
 
 def decode(data: bytes) -> Message:
