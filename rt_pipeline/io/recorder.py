@@ -2,17 +2,18 @@
 
 Each bus key is an MCAP channel (topic = key expression). Messages are stored as JSON (``message_encoding``
 "json" with a JSON Schema per message type), so the mcap library and Foxglove both read them without any of
-this project's code; camera frames are stored as ``foxglove.RawImage`` (mono8; the MCAP chunks are zstd
-compressed), so a replay sees exactly the pixels the workstation saw. A message's log time is when the
-recorder got it, its publish time the sender's sample time. The resolved config and the run's facts are MCAP
-metadata records ("rtp.config", "rtp.run"). Writing is append-only and the summary is written on ``close``; a
-run that dies leaves a file whose messages up to the fault ``read_recording`` still reads (the library's
-non-seeking reader).
+this project's code. Camera frames are ``sensor_msgs/msg/Image`` in CDR (``ros2msg`` schema, mono8), which
+Foxglove's image panel and ROS 2 tools read, so a replay sees exactly the pixels the workstation saw; after the
+standard fields come two of ours, the frame's ``seq`` and ``exposure_ns``, which a reader of the standard
+definition does not reach. The JSON chunks are zstd compressed, the frames' stored (``mcap_writer``). A
+message's log time is when the recorder got it, its publish time the sender's sample time. The resolved config
+and the run's facts are MCAP metadata records ("rtp.config", "rtp.run"). Writing is append-only and the
+summary is written on ``close``; a run that dies leaves a file whose messages up to the fault
+``read_recording`` still reads (the library's non-seeking reader).
 
-``RecorderProcess`` has the same interface and does the decoding, JSON and compression in a process of its own
-(fed in batches through a pipe), so a run's loop only appends to a list: that work costs about as much as the
-whole lockstep simulation, and on two cores it runs beside it. If the run's process dies, the writer sees the
-pipe close and finishes the file.
+``RecorderProcess`` has the same interface and does the decoding, JSON and writing in a process of its own
+(fed in batches through a pipe), so a run's loop only appends to a list: on two cores it runs beside the run.
+If the run's process dies, the writer sees the pipe close and finishes the file.
 """
 
 from __future__ import annotations
@@ -24,40 +25,121 @@ import fcntl
 import json
 import pickle
 import queue
+import struct
 import subprocess
 import sys
 import threading
 from collections import defaultdict
 from collections.abc import Collection, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
 import orjson
 from mcap.reader import NonSeekingReader
-from mcap.writer import CompressionType, Writer
 
+from rt_pipeline.io.mcap_writer import McapWriter
 from rt_pipeline.wire.messages import FrameHeader, RobotState, WireError, decode, robot_state_values
 
-FOXGLOVE_RAW_IMAGE = {
-    "type": "object",
-    "title": "foxglove.RawImage",
-    "properties": {
-        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
-        "frame_id": {"type": "string"},
-        "width": {"type": "integer"},
-        "height": {"type": "integer"},
-        "encoding": {"type": "string"},
-        "step": {"type": "integer"},
-        "data": {"type": "string", "contentEncoding": "base64"},
-        "seq": {"type": "integer"},
-        "sample_time_ns": {"type": "integer"},
-        "exposure_ns": {"type": "integer"},
-    },
-}
+if TYPE_CHECKING:
+    import numpy as np
+
+#: the ros2msg definition of the frames' schema: sensor_msgs/msg/Image, then this project's two fields
+IMAGE_SCHEMA_NAME = "sensor_msgs/msg/Image"
+IMAGE_DEFINITION = """std_msgs/Header header
+uint32 height
+uint32 width
+string encoding
+uint8 is_bigendian
+uint32 step
+uint8[] data
+uint32 seq
+int64 exposure_ns
+================================================================================
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+================================================================================
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec
+"""
+_CDR_LE = b"\x00\x01\x00\x00"  # encapsulation: plain CDR, little-endian; alignment counts from after it
+_FRAME_ID = "camera"
 _FIELDS: dict[type, tuple[str, ...]] = {}
 _ROBOT_STATE_TYPE = bytes([RobotState.TYPE])
 _SCHEMAS: dict[type, dict] = {}
+
+
+def _cdr_pad(buf: bytearray, alignment: int) -> None:
+    buf += bytes(-(len(buf) - len(_CDR_LE)) % alignment)
+
+
+def _cdr_string(buf: bytearray, text: str) -> None:
+    raw = text.encode()
+    _cdr_pad(buf, 4)
+    buf += struct.pack("<I", len(raw) + 1) + raw + b"\x00"
+
+
+def encode_image_cdr(header: FrameHeader, pixels: bytes | memoryview) -> bytearray:
+    """A grey frame as the CDR bytes of ``IMAGE_DEFINITION`` (sensor_msgs/msg/Image, then seq and exposure)."""
+    sec, nanosec = divmod(header.sample_time_ns, 1_000_000_000)
+    buf = bytearray(_CDR_LE)
+    buf += struct.pack("<iI", sec, nanosec)
+    _cdr_string(buf, _FRAME_ID)
+    _cdr_pad(buf, 4)
+    buf += struct.pack("<II", header.height, header.width)
+    _cdr_string(buf, "mono8")
+    buf += b"\x00"  # is_bigendian
+    _cdr_pad(buf, 4)
+    buf += struct.pack("<II", header.stride, len(pixels))
+    buf += pixels
+    _cdr_pad(buf, 4)
+    buf += struct.pack("<I", header.seq)
+    _cdr_pad(buf, 8)
+    buf += struct.pack("<q", header.exposure_ns)
+    return buf
+
+
+def decode_image_cdr(data: bytes) -> dict:
+    """The record of a frame written by ``encode_image_cdr``: its fields by name, ``data`` the pixel bytes."""
+    if data[:4] != _CDR_LE:
+        raise ValueError(f"not little-endian plain CDR (encapsulation {bytes(data[:4]).hex()})")
+    pos = 4
+
+    def aligned(n: int) -> int:
+        return pos + (-(pos - 4) % n)
+
+    def string() -> str:
+        nonlocal pos
+        pos = aligned(4)
+        (n,) = struct.unpack_from("<I", data, pos)
+        text = bytes(data[pos + 4:pos + 3 + n]).decode()
+        pos += 4 + n
+        return text
+
+    sec, nanosec = struct.unpack_from("<iI", data, pos)
+    pos += 8
+    frame_id = string()
+    pos = aligned(4)
+    height, width = struct.unpack_from("<II", data, pos)
+    pos += 8
+    encoding = string()
+    pos += 1  # is_bigendian
+    pos = aligned(4)
+    step, size = struct.unpack_from("<II", data, pos)
+    pos += 8
+    pixels = bytes(data[pos:pos + size])
+    if len(pixels) != size:
+        raise ValueError(f"image data cut short: {len(pixels)} of {size} bytes")
+    pos += size
+    pos = aligned(4)
+    (seq,) = struct.unpack_from("<I", data, pos)
+    pos += 4
+    pos = aligned(8)
+    (exposure_ns,) = struct.unpack_from("<q", data, pos)
+    return {"sample_time_ns": sec * 1_000_000_000 + nanosec, "frame_id": frame_id, "width": width,
+            "height": height, "encoding": encoding, "step": step, "data": pixels, "seq": seq,
+            "exposure_ns": exposure_ns}
 
 
 def _schema_for(cls: type) -> dict:
@@ -77,10 +159,9 @@ class Recorder:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh = self.path.open("wb")
-        self._writer = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=4 << 20)
-        self._writer.start(profile="", library="rt_pipeline")
+        self._writer = McapWriter(self._fh)
         self._schemas: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
+        self._channels: dict[tuple[str, str], int] = {}
         self._seq: dict[str, int] = defaultdict(int)
         self.counts: dict[str, int] = defaultdict(int)
         self.bad = 0
@@ -91,12 +172,25 @@ class Recorder:
             self._writer.add_metadata("rtp.run", {k: json.dumps(v) for k, v in run.items()})
 
     def _channel(self, key: str, schema_name: str, schema: dict) -> int:
-        if key not in self._channels:
+        """The JSON channel of ``key`` (its first message's schema names it)."""
+        channel = self._channels.get((key, "json"))
+        if channel is None:
             if schema_name not in self._schemas:
                 self._schemas[schema_name] = self._writer.register_schema(
                     schema_name, "jsonschema", json.dumps(schema).encode())
-            self._channels[key] = self._writer.register_channel(key, "json", self._schemas[schema_name])
-        return self._channels[key]
+            channel = self._channels[key, "json"] = self._writer.register_channel(
+                key, "json", self._schemas[schema_name])
+        return channel
+
+    def _image_channel(self, key: str) -> int:
+        channel = self._channels.get((key, "cdr"))
+        if channel is None:
+            if IMAGE_SCHEMA_NAME not in self._schemas:
+                self._schemas[IMAGE_SCHEMA_NAME] = self._writer.register_schema(
+                    IMAGE_SCHEMA_NAME, "ros2msg", IMAGE_DEFINITION.encode())
+            channel = self._channels[key, "cdr"] = self._writer.register_channel(
+                key, "cdr", self._schemas[IMAGE_SCHEMA_NAME], compressed=False)
+        return channel
 
     def add(self, key: str, data: bytes, log_time_ns: int) -> None:
         """Record one encoded message received at ``log_time_ns``; undecodable bytes are counted, not fatal."""
@@ -108,9 +202,9 @@ class Recorder:
             else:
                 record = {"seq": seq, "sample_time_ns": t, "q": q, "qd": qd, "position": position,
                           "orientation": orientation, "type": "RobotState"}
-                self._writer.add_message(self._channel(key, "rtp.RobotState", _schema_for(RobotState)),
-                                         log_time=int(log_time_ns), data=orjson.dumps(record), publish_time=t,
-                                         sequence=self._seq[key])
+                channel = self._channels.get((key, "json")) or self._channel(key, "rtp.RobotState",
+                                                                              _schema_for(RobotState))
+                self._writer.add_message(channel, int(log_time_ns), t, self._seq[key], orjson.dumps(record))
                 self._seq[key] += 1
                 self.counts[key] += 1
                 return
@@ -120,16 +214,11 @@ class Recorder:
             self._add_other(key, data, log_time_ns)
             return
         if isinstance(msg, FrameHeader):
-            pixels = data[FrameHeader.SIZE:]
+            pixels = memoryview(data)[FrameHeader.SIZE:]  # 300 kB a frame: each copy of it counts
             if len(pixels) != msg.stride * msg.height:
                 self._add_other(key, data, log_time_ns)
                 return
-            record = {"timestamp": {"sec": msg.sample_time_ns // 1_000_000_000,
-                                    "nsec": msg.sample_time_ns % 1_000_000_000},
-                      "frame_id": "camera", "width": msg.width, "height": msg.height, "encoding": "mono8",
-                      "step": msg.stride, "data": base64.b64encode(pixels).decode(),
-                      "seq": msg.seq, "sample_time_ns": msg.sample_time_ns, "exposure_ns": msg.exposure_ns}
-            channel = self._channel(key, "foxglove.RawImage", FOXGLOVE_RAW_IMAGE)
+            channel, payload = self._image_channel(key), encode_image_cdr(msg, pixels)
         else:
             cls = type(msg)
             names = _FIELDS.get(cls)
@@ -137,9 +226,8 @@ class Recorder:
                 names = _FIELDS[cls] = tuple(f.name for f in dataclasses.fields(cls))
             record = {name: getattr(msg, name) for name in names}
             record["type"] = cls.__name__
-            channel = self._channel(key, f"rtp.{cls.__name__}", _schema_for(cls))
-        self._writer.add_message(channel, log_time=int(log_time_ns), data=orjson.dumps(record),
-                                 publish_time=int(msg.sample_time_ns), sequence=self._seq[key])
+            channel, payload = self._channel(key, f"rtp.{cls.__name__}", _schema_for(cls)), orjson.dumps(record)
+        self._writer.add_message(channel, int(log_time_ns), int(msg.sample_time_ns), self._seq[key], payload)
         self._seq[key] += 1
         self.counts[key] += 1
 
@@ -156,8 +244,7 @@ class Recorder:
             record = {"type": "raw", "data": base64.b64encode(data).decode()}
             channel = self._channel(key, "rtp.Raw", {"type": "object", "title": "rtp.Raw", "properties": {
                 "data": {"type": "string", "contentEncoding": "base64"}}})
-        self._writer.add_message(channel, log_time=int(log_time_ns), data=orjson.dumps(record),
-                                 publish_time=int(log_time_ns), sequence=self._seq[key])
+        self._writer.add_message(channel, int(log_time_ns), int(log_time_ns), self._seq[key], orjson.dumps(record))
         self._seq[key] += 1
         self.counts[key] += 1
 
@@ -265,21 +352,9 @@ class RecorderProcess:
             self.bad = int(json.loads(out or b"{}").get("bad", 0))
 
 
-def _fast_chunk_compression() -> None:
-    """mcap's writer compresses each chunk with ``zstandard.compress`` (level 3); level 1 is six times faster
-    on camera frames for a file 7 % larger (measured on a 9 s run). Done only in the writer process."""
-    import mcap.writer
-    import zstandard
-
-    if hasattr(mcap.writer, "zstandard"):
-        compressor = zstandard.ZstdCompressor(level=1)
-        mcap.writer.zstandard = type("_Level1Zstd", (), {"compress": staticmethod(compressor.compress)})
-
-
 def _writer_main(path: str) -> int:
     """The child's loop: unpickle items from stdin until "close" or end of input (the parent died)."""
     source = sys.stdin.buffer
-    _fast_chunk_compression()
     recorder: Recorder | None = None
     try:
         while True:
@@ -326,9 +401,11 @@ class Recording:
         return {k: json.loads(v) for k, v in self.metadata.get("rtp.run", {}).items()}
 
     def frames(self, topic: str = "rtp/camera/frame") -> Iterator[tuple[dict, np.ndarray]]:
-        """(record, grey image) for each recorded frame (foxglove.RawImage, mono8)."""
+        """(record, grey image) for each recorded frame (sensor_msgs/msg/Image, mono8)."""
+        import numpy as np  # here: the writer process does without it
+
         for rec in self.topics.get(topic, []):
-            raw = np.frombuffer(base64.b64decode(rec["data"]), np.uint8).reshape(rec["height"], rec["step"])
+            raw = np.frombuffer(rec["data"], np.uint8).reshape(rec["height"], rec["step"])
             yield rec, raw[:, : rec["width"]]
 
 
@@ -348,8 +425,16 @@ def read_recording(path: str | Path, skip: Collection[str] = ()) -> Recording:
     with path.open("rb") as fh:
         reader = NonSeekingReader(fh, validate_crcs=True)
         try:
-            for _schema, channel, message in reader.iter_messages():
-                topics[channel.topic].append(None if channel.topic in skip else orjson.loads(message.data))
+            # in file order: the library's default (log-time order) sorts the whole file first, and a file cut
+            # short would then give nothing at all; a channel's messages are in the file as they were added
+            for _schema, channel, message in reader.iter_messages(log_time_order=False):
+                if channel.topic in skip:
+                    record = None
+                elif channel.message_encoding == "cdr":
+                    record = decode_image_cdr(message.data)
+                else:
+                    record = orjson.loads(message.data)
+                topics[channel.topic].append(record)
                 log_times[channel.topic].append(message.log_time)
         except Exception:  # a truncated file (a crashed run) ends where its data ends
             complete = False

@@ -259,9 +259,13 @@ def robot_state_values(data: bytes) -> tuple[int, int, tuple[float, ...], tuple[
                                              tuple[float, float, float, float]]:
     """(seq, sample_time_ns, q, qd, position, orientation) of an encoded RobotState in one unpack, without the
     message object (the recorder's 1 kHz streams); ``WireError`` as ``decode``."""
-    robot_state_time(data)
-    values = _ROBOT_STATE[data[_HEADER.size]].unpack(data)
-    return values[2], values[3], *_state_fields(values[4], values[5:])
+    n = data[_HEADER.size] if len(data) > _HEADER.size else 17
+    if n <= 16 and len(data) == _ROBOT_STATE[n].size:
+        values = _ROBOT_STATE[n].unpack(data)
+        if values[0] == RobotState.TYPE and values[1] == VERSION:
+            return values[2], values[3], *_state_fields(n, values[5:])
+    robot_state_time(data)  # says what is wrong
+    raise WireError("not a RobotState")
 
 
 def decode(data: bytes) -> Message:

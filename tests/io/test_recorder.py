@@ -96,3 +96,23 @@ def test_a_killed_run_leaves_every_handed_over_message_readable(tmp_path):
     assert rec.complete
     assert [m["seq"] for m in rec.topics["rtp/puma/state"]] == list(range(500))
     assert rec.config["experiment"]["id"] == "dies"
+
+
+def test_a_file_cut_short_reads_every_message_before_the_cut(tmp_path):
+    """A writer killed mid-run leaves a file with no summary and a cut chunk: what precedes the cut is read."""
+    msgs = _messages(30_000)  # some 12 MB of JSON: three chunks
+    path = tmp_path / "full.mcap"
+    rec = Recorder(path, {"experiment": {"id": "cut"}})
+    for key, data, t in msgs:
+        rec.add(key, data, t)
+    rec.close()
+    full = read_recording(path)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[: int(path.stat().st_size * 0.7)])
+    part = read_recording(cut)
+    assert not part.complete
+    assert part.config == {"experiment": {"id": "cut"}}  # the metadata precedes the messages
+    states = part.topics["rtp/puma/state"]
+    assert 0 < len(states) < len(full.topics["rtp/puma/state"])
+    assert states == full.topics["rtp/puma/state"][: len(states)]
+    assert part.log_times["rtp/puma/state"] == full.log_times["rtp/puma/state"][: len(states)]
