@@ -4,10 +4,11 @@ frames a run (MCAP format version 0, https://mcap.dev/spec).
 Why not the ``mcap`` library's ``Writer``: it builds a record object and several Python calls per message, about
 8 us each here, and compresses every chunk alike. A lockstep run records 43 000 messages while it shares the two
 cores with the simulation, so what the writer spends is taken from the run. This writer packs a message with one
-``struct`` call into its chunk's buffer (about 1 us), and each channel says whether its chunks are compressed:
-zstd (level 1) for the small JSON messages, stored for camera frames, whose sensor noise leaves zstd 16 % of
-their size for 30 ms of CPU a megabyte-frame chunk. Reading stays with the ``mcap`` library; the tests read
-this writer's files with both of its readers, CRCs checked, beside the same messages written by its ``Writer``.
+``struct`` call into its chunk's buffer (1-1.5 us here), and each channel says whether its chunks are
+compressed: zstd (level 1) for the small JSON messages, stored for camera frames, whose sensor noise leaves
+zstd 16 % of their size for 3 ms of CPU a megabyte (0.25 s a run, on the core the run shares). Reading stays
+with the ``mcap`` library; the tests read this writer's files with both of its readers, CRCs checked, beside the
+same messages written by its ``Writer``.
 
 Layout: magic, Header, then Schema and Channel records as they are registered and Metadata records as they are
 added (outside chunks, so a file cut short still has them before the messages that need them), Chunks each
