@@ -5,7 +5,7 @@
     rtp simulate [CONFIG] [--gains design|thesis] [--seed N] [--noise-px PX] [--ideal] [--out DIR] [--json PATH]
     rtp run [CONFIG] [--mode realtime|lockstep] [--duration S] [--seed N] [--out DIR] [--json PATH]
     rtp report LOG [--json PATH]
-    rtp replay LOG [--gains recorded|design|thesis] [--json PATH]
+    rtp replay LOG [--gains recorded|design|thesis] [--beta B] [--estimator NAME] [--json PATH]
     rtp reproduce [--mode lockstep|realtime] [--seeds N] [--sets A,B] [--gains design,thesis] [--out DIR]
     rtp list
 
@@ -371,6 +371,15 @@ def cmd_report(args: argparse.Namespace) -> int:
     return _finish_report(Path(args.log), Path(args.out) if args.out else Path(args.log).parent, args.json)
 
 
+def _estimator_names() -> tuple[str, ...]:
+    """The observers a config's ``observer.estimator`` may name."""
+    import dataclasses
+
+    from rt_pipeline.config import ObserverOptions
+
+    return next(f.metadata["choices"] for f in dataclasses.fields(ObserverOptions) if f.name == "estimator")
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     from rt_pipeline.io.recorder import read_recording
     from rt_pipeline.replay import replay
@@ -386,7 +395,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
              f"largest difference from the recorded estimates {result.max_difference_m:.3g} m"))
     if args.json:
         _write_json(args.json, {"frames": len(result.estimates), "identical": same,
-                                "max_difference_m": result.max_difference_m, "gains": result.gains})
+                                "max_difference_m": result.max_difference_m, "gains": result.gains,
+                                "estimator": args.estimator or "recorded"})
     return 0
 
 
@@ -460,7 +470,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gains", choices=("design", "thesis"), default=None)
     p.add_argument("--a", choices=("thesis", "nominal"), default=None)
     p.add_argument("--beta", type=_positive_float, default=None)
-    p.add_argument("--estimator", choices=("uio", "noise_aware", "annealed", "scheduled", "ekf"), default=None,
+    p.add_argument("--estimator", choices=_estimator_names(), default=None,
                    help="another estimator (default: the recorded one; with --gains or --beta: uio)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--noise-px", type=_nonnegative_float, default=None, help="pixel noise (default: config)")
@@ -511,6 +521,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("log")
     p.add_argument("--gains", choices=("design", "thesis", "recorded"), default="recorded")
     p.add_argument("--beta", type=_positive_float, default=None)
+    p.add_argument("--estimator", choices=_estimator_names(), default=None,
+                   help="another estimator on the recording (default: the recorded one, or the UIO if --gains "
+                        "or --beta is given)")
     p.add_argument("--json", metavar="PATH")
     p.set_defaults(func=cmd_replay)
 

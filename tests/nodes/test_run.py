@@ -59,6 +59,15 @@ def test_replay_reproduces_the_run_exactly(tmp_path: Path) -> None:
     assert result.identical_to_recorded and len(result.estimates) == 91
     other = replay(read_recording(path), gains="thesis")
     assert not other.identical_to_recorded  # other gains, same measurements: a different estimate
+    # the command line: the same replay, and another estimator on the recording
+    for extra, identical in (([], True), (["--estimator", "ekf"], False)):
+        out = tmp_path / "replay.json"
+        proc = subprocess.run([sys.executable, "-m", "rt_pipeline", "replay", str(path), *extra, "--json", str(out)],
+                              capture_output=True, text=True, timeout=300, cwd=ROOT)
+        assert proc.returncode == 0, proc.stderr
+        report = json.loads(out.read_text())
+        assert report["frames"] == 91 and report["identical"] is identical
+        assert report["estimator"] == (extra[1] if extra else "recorded")
 
 
 @pytest.mark.realtime
