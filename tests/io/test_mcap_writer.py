@@ -16,7 +16,7 @@ from mcap_ros2._dynamic import generate_dynamic
 from mcap_ros2.decoder import DecoderFactory
 
 from rt_pipeline.io.mcap_writer import McapWriter
-from rt_pipeline.io.recorder import IMAGE_SCHEMA_NAME, decode_image_cdr, encode_image_cdr
+from rt_pipeline.io.recorder import IMAGE_DEFINITION, IMAGE_SCHEMA_NAME, decode_image_cdr, encode_image_cdr
 from rt_pipeline.wire.messages import FrameHeader
 
 CHANNELS = (("rtp/a", "json", True), ("rtp/b", "json", True), ("rtp/frames", "cdr", False))
@@ -135,22 +135,9 @@ def test_a_channel_needs_a_registered_schema():
         w.register_channel("rtp/x", "json", 3)
 
 
-STANDARD_IMAGE = """std_msgs/Header header
-uint32 height
-uint32 width
-string encoding
-uint8 is_bigendian
-uint32 step
-uint8[] data
-================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-"""
+OUR_FIELDS = "uint32 seq\nint64 exposure_ns\n"
+#: sensor_msgs/msg/Image as ROS 2 defines it: the recorder's definition without the two fields it appends
+STANDARD_IMAGE = IMAGE_DEFINITION.replace(OUR_FIELDS, "")
 
 
 @pytest.mark.parametrize("width,height", [(16, 12), (13, 7), (5, 3), (640, 480)])
@@ -162,6 +149,7 @@ def test_frames_are_sensor_msgs_image_to_a_ros2_decoder(width, height):
     header = FrameHeader(41, 1_000_123_456_789, width, height, width, FrameHeader.GREY8, 7_000_001)
     data = encode_image_cdr(header, img.tobytes())
     # the standard definition reads the standard fields (ours come after them)
+    assert OUR_FIELDS in IMAGE_DEFINITION and STANDARD_IMAGE.startswith("std_msgs/Header header\nuint32 height")
     standard = generate_dynamic(IMAGE_SCHEMA_NAME, STANDARD_IMAGE)[IMAGE_SCHEMA_NAME](data)
     assert (standard.header.stamp.sec, standard.header.stamp.nanosec) == (1000, 123_456_789)
     assert (standard.height, standard.width, standard.step, standard.encoding, standard.is_bigendian) == \
