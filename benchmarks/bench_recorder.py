@@ -114,9 +114,10 @@ def main(argv: list[str] | None = None) -> int:
     results = {}
     with tempfile.TemporaryDirectory(prefix="rtp-bench-recorder-") as tmp:
         path = Path(tmp) / "bench.mcap"
-        for label, subset in (("all", messages), ("frames", frames), ("rest", rest)):
+        results["all"] = statistics.median(time_recorder(messages, path) for _ in range(args.repeat))
+        results["file_mb"] = path.stat().st_size / 1e6  # the whole run's file, as just written
+        for label, subset in (("frames", frames), ("rest", rest)):
             results[label] = statistics.median(time_recorder(subset, path) for _ in range(args.repeat))
-        results["file_mb"] = (time_recorder(messages, path), path.stat().st_size / 1e6)[1]
         real = recorder_module.McapWriter
         recorder_module.McapWriter = _LibraryWriter
         try:
