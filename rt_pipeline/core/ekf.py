@@ -98,7 +98,7 @@ def model_derivative(state: ArrayLike, u: ArrayLike, rotate_target_velocity: boo
     return np.array(out)
 
 
-def _fill_jacobians(F: Array, Gu: Array, s: Sequence[float], u: Sequence[float], rotate: bool) -> None:
+def fill_jacobians(F: Array, Gu: Array, s: Sequence[float], u: Sequence[float], rotate: bool) -> None:
     """F = ds'/ds (n x n) and G_u = ds'/du (n x 6) of ``model_derivative`` at (s, u), written in place."""
     n = F.shape[0]
     vx, vy, vz, wx, wy, wz = u[0], u[1], u[2], u[3], u[4], u[5]
@@ -150,7 +150,7 @@ def model_jacobians(state: ArrayLike, u: ArrayLike, rotate_target_velocity: bool
     s = [float(v) for v in np.asarray(state, dtype=float)]
     F = np.zeros((len(s), len(s)))
     Gu = np.zeros((len(s), 6))
-    _fill_jacobians(F, Gu, s, [float(v) for v in np.asarray(u, dtype=float)], rotate_target_velocity)
+    fill_jacobians(F, Gu, s, [float(v) for v in np.asarray(u, dtype=float)], rotate_target_velocity)
     return F, Gu
 
 
@@ -305,7 +305,7 @@ class ExtendedKalmanFilter:
         """P <- Phi P Phi^T + Q_d, Phi = exp(F dt) and Q_d = int exp(F s) Q_c exp(F^T s) ds (Van Loan)."""
         n = self.n
         F, Gu, Qc, B = self._F, self._Gu, self._Qc, self._block
-        _fill_jacobians(F, Gu, s_mid, u_mid, self._rotate)
+        fill_jacobians(F, Gu, s_mid, u_mid, self._rotate)
         np.matmul(Gu * self._s_u, Gu.T, out=Qc)
         Qc[np.diag_indices(n)] += self._q_diag
         B[:n, :n] = F
