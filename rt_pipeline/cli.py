@@ -537,7 +537,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--keep-recordings", action="store_true", help="keep every run's MCAP (about 80 MB each)")
     p.add_argument("--estimators", default=None,
                    help="compare estimators on identical recordings: comma-separated from thesis, lmi, "
-                        "noise_aware, annealed, scheduled, ekf")
+                        "noise_aware, annealed, scheduled, riccati, ekf")
     p.add_argument("--kc", choices=("reestimated", "calibrated"), default="reestimated",
                    help="with --estimators: the Kc every estimator uses; reestimated (default): by Eq. 2-15 from a "
                         "calibration run of exp1_set1, for every set, as the thesis did; calibrated: the configured")

@@ -15,6 +15,10 @@ Kinds (``observer.estimator`` in a config, or ``rtp reproduce --estimators``):
 * ``scheduled``: the UIO with gains scheduled on the measured velocities over the set's motion box, one common
   Lyapunov matrix for every vertex (``rt_pipeline.core.scheduling``; quadratic stability under any variation of
   the velocities inside the box);
+* ``riccati`` (the default): the UIO with its gain K(t) from the Riccati equation of its decoupled error system
+  (``rt_pipeline.core.riccati_uio``): A(t) from the measured velocities and the estimate, the noise from the
+  sensor model as the EKF's; the unknown input stays decoupled (M D = 0), so it is not told whether the target
+  moves; its gain follows the velocity that carries the depth and falls as the depth is learnt;
 * ``ekf``: an extended Kalman filter on the same state (``rt_pipeline.core.ekf``) whose noise comes from the
   sensor model: pixel noise ``camera.pixel_noise_px``, velocity noise ``VELOCITY_NOISE`` (the encoder-derived
   velocities' measured error, issue 6), and for a moving target a random-walk target velocity along the
@@ -33,9 +37,11 @@ import numpy as np
 
 from rt_pipeline.config import ExperimentConfig
 
-KINDS = ("thesis", "lmi", "noise_aware", "annealed", "scheduled", "ekf")
+KINDS = ("thesis", "lmi", "noise_aware", "annealed", "scheduled", "riccati", "ekf")
 #: the error of the velocities sent over serial (encoder differences through the Jacobian), m/s and rad/s RMS
 VELOCITY_NOISE = (0.004, 0.004)
+#: the initial depth uncertainty (1/m, one sigma of x3 = 1/Z) of the EKF and the Riccati UIO
+EKF_INITIAL_X3_SIGMA = 0.5
 
 
 class EstimatorUnavailableError(Exception):
@@ -60,6 +66,8 @@ def make_estimator(cfg: ExperimentConfig, kind: str):
                                 hold=cfg.observer.measurement_hold, x3_limits=limits)
     if kind == "scheduled":
         return _scheduled(cfg)
+    if kind == "riccati":
+        return _riccati(cfg)
     if kind == "ekf":
         return _ekf(cfg)
     raise ValueError(f"unknown estimator {kind!r}; one of {KINDS}")
@@ -343,6 +351,20 @@ def _scheduled(cfg: ExperimentConfig):
                              hold=cfg.observer.measurement_hold, x3_limits=limits)
 
 
+def _riccati(cfg: ExperimentConfig):
+    from rt_pipeline.core.riccati_uio import RiccatiObserver, RiccatiOptions
+
+    options = RiccatiOptions(pixel_noise_px=cfg.camera.pixel_noise_px, K_c=cfg.camera.K_c,
+                             frame_interval_s=1.0 / cfg.camera.frame_rate_hz, velocity_noise_mps=VELOCITY_NOISE[0],
+                             angular_velocity_noise_radps=VELOCITY_NOISE[1], initial_x3_sigma=EKF_INITIAL_X3_SIGMA)
+    try:
+        return RiccatiObserver(cfg.observer.D, options, substep_s=cfg.observer.substep_s,
+                               hold=cfg.observer.measurement_hold,
+                               x3_limits=cfg.bounds.x3 if cfg.observer.clamp_depth else None)
+    except ValueError as exc:
+        raise EstimatorUnavailableError(f"riccati: {exc}") from None
+
+
 def _ekf(cfg: ExperimentConfig):
     from rt_pipeline.core.ekf import EKFOptions, ExtendedKalmanFilter, target_axes_from_D
 
@@ -354,8 +376,8 @@ def _ekf(cfg: ExperimentConfig):
         extra = {"target_model": "random_walk", "q_target": q, "initial_target_velocity_sigma_mps": sigma0}
     options = EKFOptions(pixel_noise_px=cfg.camera.pixel_noise_px, K_c=cfg.camera.K_c,
                          velocity_noise_mps=VELOCITY_NOISE[0], angular_velocity_noise_radps=VELOCITY_NOISE[1],
-                         initial_x3_sigma=0.5, x3_limits=cfg.bounds.x3 if cfg.observer.clamp_depth else None,
-                         **extra)
+                         initial_x3_sigma=EKF_INITIAL_X3_SIGMA,
+                         x3_limits=cfg.bounds.x3 if cfg.observer.clamp_depth else None, **extra)
     return ExtendedKalmanFilter(options, 1.0 / cfg.camera.frame_rate_hz)
 
 
@@ -551,7 +573,9 @@ def _markdown(sets, kinds, seeds, rows, notes, figures, kc_note: str = "") -> st
              "Guarantees, all at the set's nominal velocities as the designs assume (DESIGN.md section 5): lmi, "
              "noise_aware: the one design's certified decay rate; scheduled: one common Lyapunov matrix over the "
              "velocity box (quadratic stability for any variation inside it); annealed: the dwell-time "
-             "certificate under each table (the Lyapunov function never rises at a switch); ekf: none.", ""]
+             "certificate under each table (the Lyapunov function never rises at a switch); riccati: not at "
+             "nominal velocities but along the measured ones, the Kalman-Bucy filter's for its linearisation at the "
+             "estimate (local, as the EKF's); ekf: none.", ""]
     for name in sets:
         thesis = load_config(name).thesis
         lines += [f"## {name}", "", "| estimator | x | y | z | to 5 cm | to 2 cm | us/frame |",

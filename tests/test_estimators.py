@@ -11,7 +11,7 @@ from rt_pipeline.config import load_config
 from rt_pipeline.estimators import EstimatorUnavailableError, make_estimator
 
 
-@pytest.mark.parametrize("kind", ["thesis", "lmi", "noise_aware", "annealed", "ekf"])
+@pytest.mark.parametrize("kind", ["thesis", "lmi", "noise_aware", "annealed", "scheduled", "riccati", "ekf"])
 def test_every_estimator_has_the_observer_interface(kind):
     est = make_estimator(load_config("exp1_set1"), kind)
     est.reset(0.0, (0.01, 0.02), 1.0 / 1.4)
@@ -60,7 +60,7 @@ def test_gains_asked_for_by_name_mean_the_uio_with_them():
     cfg = _load_with_overrides(argparse.Namespace(config="exp1_set1", duration=None, gains="thesis"))
     assert (cfg.observer.estimator, cfg.observer.gains) == ("uio", "thesis")
     default = _load_with_overrides(argparse.Namespace(config="exp1_set1", duration=None, gains=None))
-    assert default.observer.estimator == "annealed"
+    assert default.observer.estimator == "riccati"
 
 
 def test_predicted_rms_is_the_windowed_transient_plus_the_noise():
