@@ -254,6 +254,10 @@ class ObserverOptions:
     D: Matrix = _f(shape=(3, 1))
     beta: float | str = _f(0.02, lo=0.0, hi=1e3, doc="a number, or 'derived' for sqrt(gamma1^2 + ||A||^2)")
     uub: bool = _f(False)
+    uub_decoupling: str = _f("slower_axis", choices=("slower_axis", "D"),
+                             doc="with uub (the target may move along both image axes): the axis the riccati UIO "
+                                 "decouples and the EKF random-walks; slower_axis: the one the camera moves slower "
+                                 "along, so the depth rides on the faster parallax; D: as D says")
     decay_rate_per_s: float = _f(0.0, lo=0.0, hi=100.0)
     lmi_margin: float = _f(1e-6, lo=0.0, hi=1.0, lo_open=True)
     substep_s: float = _f(1.0 / 300.0, lo=0.0, hi=1.0, lo_open=True)

@@ -18,11 +18,13 @@ Kinds (``observer.estimator`` in a config, or ``rtp reproduce --estimators``):
 * ``riccati`` (the default): the UIO with its gain K(t) from the Riccati equation of its decoupled error system
   (``rt_pipeline.core.riccati_uio``): A(t) from the measured velocities and the estimate, the noise from the
   sensor model as the EKF's; the unknown input stays decoupled (M D = 0), so it is not told whether the target
-  moves; its gain follows the velocity that carries the depth and falls as the depth is learnt;
+  moves; its gain follows the velocity that carries the depth and falls as the depth is learnt; in the UUB case
+  it decouples the image axis the camera moves slower along (``decoupled_D``);
 * ``ekf``: an extended Kalman filter on the same state (``rt_pipeline.core.ekf``) whose noise comes from the
   sensor model: pixel noise ``camera.pixel_noise_px``, velocity noise ``VELOCITY_NOISE`` (the encoder-derived
   velocities' measured error, issue 6), and for a moving target a random-walk target velocity along the
-  directions D admits (it is not told that the target moves, nor how).
+  direction the riccati UIO decouples (``decoupled_D``: D, or in the UUB case the camera's slower axis; it is
+  not told that the target moves, nor how).
 
 Every estimator has the UIO's interface: ``reset(t, y, x3_hat)``, ``update(t, y, velocity) -> status``,
 ``x_hat``, ``position``.
@@ -351,6 +353,21 @@ def _scheduled(cfg: ExperimentConfig):
                              hold=cfg.observer.measurement_hold, x3_limits=limits)
 
 
+def decoupled_D(cfg: ExperimentConfig) -> tuple[tuple[float], ...]:
+    """The unknown input's direction as the riccati UIO decouples it and the EKF random-walks it: the config's D,
+    but in the UUB case (``observer.uub``: the target moves along both image axes, Theorem 3.2; only one can be
+    decoupled) with ``observer.uub_decoupling = "slower_axis"``, the image axis along which the camera's nominal
+    speed is smaller. The other axis then carries the depth: its error rate grows with that axis's parallax
+    velocity |v_c,i| while the target's motion along it (the same speed bound on either axis) is the bounded
+    disturbance, so the bound on the error, disturbance over rate, is the smaller one. The thesis made this
+    choice for Set 4 of Experiment I (D = e2 with v_cy about 0). Chosen from the config, not from runs."""
+    D = cfg.observer.D
+    if not (cfg.observer.uub and cfg.observer.uub_decoupling == "slower_axis"):
+        return D
+    vx, vy = (abs(v) for v in cfg.camera_motion.linear_mps[:2])
+    return ((1.0,), (0.0,), (0.0,)) if vx <= vy else ((0.0,), (1.0,), (0.0,))
+
+
 def _riccati(cfg: ExperimentConfig):
     from rt_pipeline.core.riccati_uio import RiccatiObserver, RiccatiOptions
 
@@ -358,7 +375,7 @@ def _riccati(cfg: ExperimentConfig):
                              frame_interval_s=1.0 / cfg.camera.frame_rate_hz, velocity_noise_mps=VELOCITY_NOISE[0],
                              angular_velocity_noise_radps=VELOCITY_NOISE[1], initial_x3_sigma=EKF_INITIAL_X3_SIGMA)
     try:
-        return RiccatiObserver(cfg.observer.D, options, substep_s=cfg.observer.substep_s,
+        return RiccatiObserver(decoupled_D(cfg), options, substep_s=cfg.observer.substep_s,
                                hold=cfg.observer.measurement_hold,
                                x3_limits=cfg.bounds.x3 if cfg.observer.clamp_depth else None)
     except ValueError as exc:
@@ -372,7 +389,7 @@ def _ekf(cfg: ExperimentConfig):
     extra = {}
     if moving:  # the target's speed bound over a few seconds sets the random walk's intensity
         v_max = max(cfg.bounds.object_speed_max_mps, 0.05)
-        q, sigma0 = target_axes_from_D(cfg.observer.D, (v_max / 3.0) ** 2, v_max)
+        q, sigma0 = target_axes_from_D(decoupled_D(cfg), (v_max / 3.0) ** 2, v_max)
         extra = {"target_model": "random_walk", "q_target": q, "initial_target_velocity_sigma_mps": sigma0}
     options = EKFOptions(pixel_noise_px=cfg.camera.pixel_noise_px, K_c=cfg.camera.K_c,
                          velocity_noise_mps=VELOCITY_NOISE[0], angular_velocity_noise_radps=VELOCITY_NOISE[1],

@@ -121,3 +121,24 @@ def test_a_designed_ladder_is_stored_once_and_read_back_exactly(tmp_path, monkey
     files[0].write_bytes(b"not an npz")  # a damaged file is designed afresh, not an error
     monkeypatch.setenv("RTP_DESIGN_CACHE", str(tmp_path))
     assert estimators.load_designed_ladder(key) is None
+
+
+def test_in_the_uub_case_the_camera_s_slower_axis_is_decoupled():
+    import dataclasses
+
+    from rt_pipeline.core.riccati_uio import decoupled_channels
+    from rt_pipeline.estimators import decoupled_D
+
+    uub = load_config("exp2_set3")  # the target circles: both image axes move; v_cx = 0.025 > v_cy = 0.012
+    assert uub.observer.uub and uub.observer.D == ((1.0,), (0.0,), (0.0,))
+    assert decoupled_D(uub) == ((0.0,), (1.0,), (0.0,))
+    assert decoupled_channels(make_estimator(uub, "riccati").matrices.D) == (0, 1)  # depth through x
+    assert make_estimator(uub, "ekf").options.q_target[:2] == (0.0, pytest.approx((0.2 / 3) ** 2))
+    as_D = dataclasses.replace(uub, observer=dataclasses.replace(uub.observer, uub_decoupling="D"))
+    assert decoupled_D(as_D) == uub.observer.D
+    slower_x = dataclasses.replace(uub, camera_motion=dataclasses.replace(uub.camera_motion,
+                                                                          linear_mps=(0.01, -0.02, 0.0)))
+    assert decoupled_D(slower_x) == ((1.0,), (0.0,), (0.0,))
+    for name in ("exp1_set1", "exp1_set4", "exp2_set1", "exp2_set2"):  # not UUB: D as configured
+        cfg = load_config(name)
+        assert decoupled_D(cfg) == cfg.observer.D
