@@ -2,9 +2,11 @@
 slowed by a factor s, each estimator on the same lockstep recording.
 
 With D = e1 the UIO rejects v_px; v_py enters the image's y-channel exactly as camera motion does, so the depth it
-carries is biased by about Z v_py / v_cy whatever the gains (Section 3.5: the UUB case). The thesis does not give
-the target's speed in Set 3; this sweep shows what each estimator reaches for each speed, and so where the
-thesis's 68 mm (Table 5-4) sits. Seed 1 (a tuning seed, apart from the judged seeds 100-104).
+carries is biased by about Z v_py / v_cy whatever the gains (Section 3.5: the UUB case). The riccati UIO and the
+EKF decouple the camera's slower axis instead (``estimators.decoupled_D``), here y: their bias is about
+Z v_px / v_cx. The thesis does not give the target's speed in Set 3; this sweep shows what each estimator reaches
+for each speed, and so where the thesis's 68 mm (Table 5-4) sits.
+Seed 1 (a tuning seed, apart from the judged seeds 100-104).
 
     .venv/bin/python benchmarks/target_speed_sweep.py [--scales 1,0.5,0.25,0.1] [--out out/speed_sweep]
 """
@@ -27,7 +29,7 @@ from rt_pipeline.experiment import make_gains  # noqa: E402
 from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording  # noqa: E402
 from rt_pipeline.launch import run_lockstep  # noqa: E402
 
-KINDS = ("lmi", "noise_aware", "annealed", "ekf")
+KINDS = ("lmi", "noise_aware", "annealed", "riccati", "ekf")
 
 
 def slowed(cfg, s: float):

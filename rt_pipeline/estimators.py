@@ -535,6 +535,12 @@ def compare(sets: list[str], seeds: int, kinds: tuple[str, ...], out_dir, durati
                         + ", ".join(f"{t:.2f}" for t in c["switch_times_s"]) + f" s; {c['certificate']}")
                 except EstimatorUnavailableError:
                     pass
+            if decoupled_D(cfg) != cfg.observer.D and {"riccati", "ekf"} & set(kinds):
+                axis = "x" if decoupled_D(cfg)[0][0] else "y"
+                notes[(name, "decoupling")] = (
+                    f"riccati and ekf: the unknown input along image {axis} (observer.uub_decoupling = slower_axis: "
+                    f"the camera's slower axis in this UUB set), the other estimators along D = "
+                    f"{[row[0] for row in cfg.observer.D]}")
             for k in range(seeds):
                 seed = JUDGED_SEED0 + k
                 bar.describe(f"{name} seed {seed}")
@@ -611,8 +617,9 @@ def _markdown(sets, kinds, seeds, rows, notes, figures, kc_note: str = "") -> st
             t2 = np.nanmean([r["t2"] for r in rs]) if any(np.isfinite(r["t2"]) for r in rs) else float("nan")
             us = np.nanmedian([r["us"] for r in rs])
             lines.append(f"| {kind} | {cells[0]} | {cells[1]} | {cells[2]} | {t5:.2f} | {t2:.2f} | {us:.0f} |")
-        if (name, "annealed ladder") in notes:
-            lines += ["", notes[(name, "annealed ladder")]]
+        for note in ("annealed ladder", "decoupling"):
+            if (name, note) in notes:
+                lines += ["", notes[(name, note)]]
         if name in figures:
             lines += ["", f"![{name}]({figures[name].name})"]
         lines.append("")
