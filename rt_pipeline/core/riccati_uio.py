@@ -18,8 +18,9 @@ measured velocities and the estimate). The noise comes from the sensor model onl
 
     P' = F_s P + P F_s' + Q - P H' H P / R_c,    K_s = P H' / R_c = [p11, p12] / R_c               (R1)
 
-P starts at diag(R_ii, sigma_x3^2) (the EKF's initial depth uncertainty) and is integrated over each frame
-interval with RK4 (F_s and Q held at the interval's start); the gain taken at a frame is used until the next.
+P starts at diag(R_ii, sigma_x3^2) (the EKF's initial depth uncertainty) and is advanced over each frame interval
+(F_s and Q held at the interval's start) in substeps that split prediction and measurement (``_propagate``); the
+gain taken at a frame is used until the next.
 The gain falls as P shrinks, as a Kalman filter's does, and follows |v_i - x_i v_z|, the velocity that carries the
 depth, whatever it does over the run.
 
@@ -150,31 +151,36 @@ class RiccatiObserver(UnknownInputObserver):
         return Fs, (q11 + bi * bi * rj, q12 + bi * b3 * rj, q22 + b3 * b3 * rj)
 
     def _propagate(self, dt: float, Fs: tuple[float, ...], Q: tuple[float, float, float]) -> None:
-        """(R1) over dt with RK4 substeps no longer than ``substep_s``."""
+        """(R1) over dt in substeps h no longer than ``substep_s``, each split as half a prediction (P <- Phi P
+        Phi' + Q_h/2, Phi and Q_h/2 to second order in h), the measurement's share as a Kalman update with variance
+        Rc / h, and the other half prediction (Strang splitting: second order in h, and P stays positive
+        definite however stiff the start, where a Runge-Kutta step on (R1) needs h below 1 / sqrt(f12^2 p22 /
+        Rc))."""
         f11, f12, f21, f22 = Fs
-        q11, q12, q22 = Q
-        rc = self._Rc
-
-        def deriv(p11: float, p12: float, p22: float) -> tuple[float, float, float]:
-            a = f11 * p11 + f12 * p12
-            b = f11 * p12 + f12 * p22
-            c = f21 * p11 + f22 * p12
-            d = f21 * p12 + f22 * p22
-            return (2.0 * a + q11 - p11 * p11 / rc, b + c + q12 - p11 * p12 / rc, 2.0 * d + q22 - p12 * p12 / rc)
-
         n = max(1, math.ceil(dt / self.substep_s - 1e-9))
         h = dt / n
-        hh, h6 = 0.5 * h, h / 6.0
+        g = 0.5 * h
+        gg = 0.5 * g * g
+        a11, a12 = 1.0 + g * f11 + gg * (f11 * f11 + f12 * f21), g * f12 + gg * f12 * (f11 + f22)
+        a21, a22 = g * f21 + gg * f21 * (f11 + f22), 1.0 + g * f22 + gg * (f21 * f12 + f22 * f22)
+        q11, q12, q22 = Q  # Q g + (F Q + Q F') g^2 / 2: the noise over half a step to second order
+        q11, q12, q22 = (g * q11 + gg * 2.0 * (f11 * q11 + f12 * q12),
+                         g * q12 + gg * (f11 * q12 + f12 * q22 + q11 * f21 + q12 * f22),
+                         g * q22 + gg * 2.0 * (f21 * q12 + f22 * q22))
+        r = self._Rc / h
+
+        def predict(p11: float, p12: float, p22: float) -> tuple[float, float, float]:
+            b11, b12 = a11 * p11 + a12 * p12, a11 * p12 + a12 * p22  # rows of Phi P
+            b21, b22 = a21 * p11 + a22 * p12, a21 * p12 + a22 * p22
+            return (b11 * a11 + b12 * a12 + q11, b11 * a21 + b12 * a22 + q12, b21 * a21 + b22 * a22 + q22)
+
         p1, p2, p3 = self.P
         for _ in range(n):
-            a1, a2, a3 = deriv(p1, p2, p3)
-            b1, b2, b3 = deriv(p1 + hh * a1, p2 + hh * a2, p3 + hh * a3)
-            c1, c2, c3 = deriv(p1 + hh * b1, p2 + hh * b2, p3 + hh * b3)
-            d1, d2, d3 = deriv(p1 + h * c1, p2 + h * c2, p3 + h * c3)
-            p1 += h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
-            p2 += h6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
-            p3 += h6 * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
-        if math.isfinite(p1 + p2 + p3) and p1 > 0.0 and p1 * p3 > p2 * p2:
+            p1, p2, p3 = predict(p1, p2, p3)
+            s = p1 + r
+            p1, p2, p3 = p1 * r / s, p2 * r / s, p3 - p2 * p2 / s
+            p1, p2, p3 = predict(p1, p2, p3)
+        if math.isfinite(p1 + p2 + p3):
             self.P = (p1, p2, p3)
 
     def update(self, t: float, y: Sequence[float], velocity) -> ObserverStatus:

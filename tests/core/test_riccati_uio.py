@@ -18,7 +18,7 @@ from rt_pipeline.core.metrics import rms_per_axis
 from rt_pipeline.core.riccati_uio import RiccatiObserver, RiccatiOptions, decoupled_channels, riccati_matrices
 from rt_pipeline.core.uio import ObserverStatus
 from rt_pipeline.core.uio_matrices import C_IMAGE, check_identities, observer_matrices
-from rt_pipeline.estimators import make_estimator
+from rt_pipeline.estimators import decoupled_D, make_estimator
 
 E1, E2 = [[1.0], [0.0], [0.0]], [[0.0], [1.0], [0.0]]
 
@@ -85,13 +85,35 @@ def test_the_riccati_step_follows_the_closed_form_without_dynamics() -> None:
 
 
 def test_the_riccati_step_settles_on_the_algebraic_riccati_solution() -> None:
-    obs = RiccatiObserver(E1, options(load_config("exp1_set1")))
-    F = np.array([[0.02, -0.03], [0.0, -0.01]])
-    Q = np.array([[1e-8, 2e-9], [2e-9, 4e-7]])
-    for _ in range(30 * 200):
-        obs._propagate(1.0 / 30.0, tuple(F.ravel()), (Q[0, 0], Q[0, 1], Q[1, 1]))
-    P = scipy.linalg.solve_continuous_are(F.T, np.array([[1.0], [0.0]]), Q, np.array([[obs._Rc]]))
-    np.testing.assert_allclose(obs.P, (P[0, 0], P[0, 1], P[1, 1]), rtol=1e-5)
+    """A seeded sweep of constant (F, Q), stable and unstable: P stays positive definite on the way and ends on
+    the stabilising solution of the algebraic Riccati equation F P + P F' + Q - P H' H P / Rc = 0."""
+    rng = np.random.default_rng(11)
+    for _ in range(8):
+        obs = RiccatiObserver(E1, options(load_config("exp1_set1")))
+        F = rng.uniform(-1.0, 1.0, (2, 2))
+        G = rng.standard_normal((2, 2)) * np.array([[1e-4], [1e-2]])
+        Q = G @ G.T
+        for _ in range(30 * 120):
+            obs._propagate(1.0 / 30.0, tuple(F.ravel()), (Q[0, 0], Q[0, 1], Q[1, 1]))
+            p11, p12, p22 = obs.P
+            assert p11 > 0.0 and p11 * p22 > p12 * p12
+        P = scipy.linalg.solve_continuous_are(F.T, np.array([[1.0], [0.0]]), Q, np.array([[obs._Rc]]))
+        np.testing.assert_allclose(obs.P, (P[0, 0], P[0, 1], P[1, 1]), rtol=1e-3, atol=1e-14)
+
+
+def test_a_stiff_start_keeps_P_positive_definite_and_on_the_fine_step_solution() -> None:
+    """A fast camera (f12 = 5 1/s) at the start (p22 = 0.25): (R1) is stiff there (rate sqrt(f12^2 p22 / Rc), 3e4
+    1/s here), too stiff for a Runge-Kutta step of 1/300 s; the split step stays positive definite and near a
+    reference with steps 300 times shorter."""
+    cfg = load_config("exp1_set1")
+    coarse = RiccatiObserver(E1, options(cfg))
+    fine = RiccatiObserver(E1, options(cfg), substep_s=1.0 / 90_000.0)
+    for _ in range(30):
+        for obs in (coarse, fine):
+            obs._propagate(1.0 / 30.0, (0.0, 5.0, 0.0, 0.0), (1e-10, 0.0, 1e-8))
+        p11, p12, p22 = coarse.P
+        assert p11 > 0.0 and p11 * p22 > p12 * p12
+        np.testing.assert_allclose(coarse.P, fine.P, rtol=2e-2)
 
 
 # -- behaviour on the closed-form scenarios ------------------------------------------------------------------
@@ -180,6 +202,7 @@ def test_a_restart_keeps_what_it_learnt_of_the_depth() -> None:
 
 @pytest.mark.parametrize("name", ["exp1_set1", "exp1_set4", "exp2_set3"])
 def test_every_set_builds_it(name: str) -> None:
-    obs = make_estimator(load_config(name), "riccati")
+    cfg = load_config(name)
+    obs = make_estimator(cfg, "riccati")
     assert isinstance(obs, RiccatiObserver)
-    assert obs.decoupled == decoupled_channels(load_config(name).observer.D)[1]
+    assert obs.decoupled == decoupled_channels(decoupled_D(cfg))[1]
