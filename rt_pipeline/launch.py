@@ -487,3 +487,5 @@ class _StatusLine:
     def close(self) -> None:
         if self._live:
             self._live.stop()
+            if not self._live.console.is_terminal:  # rich ends the last status without a newline in a log
+                self._live.console.line()

@@ -173,3 +173,14 @@ def test_the_workstation_takes_frames_from_the_configured_url(tmp_path: Path) ->
         assert [int(r.image[0, 0]) for r in got] == [0, 40, 80]
     finally:
         frames.close()
+
+
+def test_the_status_line_ends_with_a_newline_in_a_log(capsys):
+    from rt_pipeline.launch import _StatusLine
+
+    status = _StatusLine(True)
+    status.update(1.0, {}, {"rtp/camera/frame": 3, "rtp/observer/estimate": 2})
+    status.close()
+    print("run took 1.0 s")
+    err = capsys.readouterr().err
+    assert "frames 3 | estimates 2" in err and err.endswith("\n")
