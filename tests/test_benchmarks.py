@@ -1,5 +1,6 @@
 """The benchmark scripts run and report what they say: bench_lockstep.py times the sets asked for, as rtp run
-does, and says whether each meets 3x; bench_recorder.py times a run's messages through both MCAP writers."""
+does, and says whether each meets 3x; bench_recorder.py times a run's messages through both MCAP writers;
+bias_breakdown.py splits each estimator's error into bias and noise and into the x error's two parts."""
 
 from __future__ import annotations
 
@@ -46,3 +47,18 @@ def test_recorder_benchmark_times_both_writers_on_a_runs_messages(tmp_path: Path
     assert report["library_writer_all"] > 0 and report["file_mb"] > 10 and report["library_writer_file_mb"] > 10
     assert "mcap's Writer" in proc.stdout
     assert not list(Path(tempfile.gettempdir()).glob("rtp-bench-recorder-*"))
+
+
+def test_bias_breakdown_splits_each_estimators_error(tmp_path: Path) -> None:
+    out = tmp_path / "bias.json"
+    proc = run_benchmark("bias_breakdown.py", "--set", "exp2_set2", "--duration", "4", "--json", str(out))
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(out.read_text())
+    assert report["set"] == "exp2_set2" and report["seed"] == 1 and set(report["estimators"]) == {"riccati", "ekf"}
+    for runs in report["estimators"].values():
+        assert set(runs) == {"as run", "exact pixels", "true twist"}
+        for b in runs.values():
+            assert all(r >= abs(m) - 1e-9 for r, m in zip(b["rms_mm"], b["mean_mm"], strict=True))
+            # the x error is the sum of its two parts: its RMS is at most the sum of theirs
+            assert b["rms_mm"][0] <= b["x_from_depth_mm"] + b["x_rest_mm"] + 1e-9
+    assert "riccati  as run" in proc.stdout

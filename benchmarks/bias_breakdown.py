@@ -1,0 +1,130 @@
+"""Where an estimator's error on one set comes from: how much of it is a bias, the x error's two parts, and what
+is left when the tracked pixels or the sent velocities are replaced by the true ones.
+
+One lockstep recording (a tuning seed, apart from the judged seeds 100-104), Kc re-estimated from exp1_set1 as in
+`rtp reproduce --estimators`. For each estimator, over t >= settle:
+
+* RMS and mean error per axis (mm): an RMS close to |mean| is a bias, not noise;
+* the x error split as X = x1 Z gives it: the depth error seen through x1 (X e_z / Z) and the rest (the measured
+  x coordinate's own error); when the two have opposite signs they cancel;
+* the same estimator fed the true projection of the target (real camera pose, true intrinsics, normalised through
+  the Kc in use) instead of the tracked pixels, and fed the camera's true twist instead of the sent one.
+
+    .venv/bin/python benchmarks/bias_breakdown.py [--set exp2_set1] [--seed 1] [--estimators riccati,ekf]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from rt_pipeline.analysis import analyse, relative_position  # noqa: E402
+from rt_pipeline.config import load_config  # noqa: E402
+from rt_pipeline.core.velocity_buffer import VelocityBuffer  # noqa: E402
+from rt_pipeline.estimators import make_estimator, thesis_kc  # noqa: E402
+from rt_pipeline.experiment import make_gains  # noqa: E402
+from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording  # noqa: E402
+from rt_pipeline.launch import run_lockstep  # noqa: E402
+from rt_pipeline.reproduce import _with_duration  # noqa: E402
+
+
+def run(cfg, kind: str, estimates: list[dict], y: np.ndarray, velocities: list[dict]) -> np.ndarray:
+    """The estimator on every frame, each frame given the velocity samples the workstation had received by then
+    (``velocities_used``, as ``estimators.run_on_recording`` does); positions (n, 3)."""
+    est = make_estimator(cfg, kind)
+    buffer = VelocityBuffer()
+    t0 = estimates[0]["sample_time_ns"]
+    velocity = buffer.callable_s(t0)
+    fed = 0
+    out = []
+    for k, e in enumerate(estimates):
+        while fed < min(e.get("velocities_used", 0), len(velocities)):
+            v = velocities[fed]
+            buffer.add(v["sample_time_ns"], (*v["v_c"], *v["omega"]))
+            fed += 1
+        if k == 0:
+            est.reset(0.0, y[0], 1.0 / cfg.observer.initial_depth_m)
+        else:
+            est.update((e["sample_time_ns"] - t0) / 1e9, (float(y[k, 0]), float(y[k, 1])), velocity)
+        out.append(est.position)
+    return np.array(out)
+
+
+def breakdown(position: np.ndarray, truth: np.ndarray, after: np.ndarray) -> dict:
+    e = (position - truth)[after]
+    X, Z = truth[after, 0], truth[after, 2]
+    depth_part = X * e[:, 2] / Z
+
+    def rms(v: np.ndarray) -> float:
+        return float(1000 * np.sqrt(np.mean(v**2)))
+
+    return {"rms_mm": [rms(e[:, i]) for i in range(3)], "mean_mm": [float(1000 * v) for v in e.mean(axis=0)],
+            "x_from_depth_mm": rms(depth_part), "x_rest_mm": rms(e[:, 0] - depth_part)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--set", default="exp2_set1")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--estimators", default="riccati,ekf")
+    p.add_argument("--duration", type=float, default=None, help="shorten the set (s)")
+    p.add_argument("--json", default=None, help="write the numbers here")
+    args = p.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="rtp-bias-") as tmp:
+        K, _ = thesis_kc(Path(tmp), args.duration)
+        cfg = _with_duration(load_config(args.set), args.duration)
+        cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, K_c=tuple(map(tuple, K))))
+        path = Path(tmp) / "run.mcap"
+        run_lockstep(cfg, make_gains(cfg, find_max_beta=False).matrices, seed=args.seed, recording=path)
+        rec = read_recording(path, skip=(FRAME_TOPIC,))
+    a = analyse(rec)
+    tp = rec.topics
+    estimates = tp["rtp/observer/estimate"]
+    t_ns = np.array([e["sample_time_ns"] for e in estimates], dtype=float)
+    pixel = np.array([e["pixel"] for e in estimates], dtype=float)
+    if not np.all(np.isfinite(pixel)):
+        print(f"{args.set}: a frame was not tracked; this breakdown needs every frame", file=sys.stderr)
+        return 1
+    exact = relative_position(tp["rtp/puma/truth"], tp["rtp/two_link/truth"], t_ns)
+    exact_pixel = (exact / exact[:, 2:3]) @ np.array(cfg.camera.K_c_true).T
+    Kinv = np.linalg.inv(K)
+
+    def normalised(px: np.ndarray) -> np.ndarray:
+        return (np.column_stack([px[:, :2], np.ones(len(px))]) @ Kinv.T)[:, :2]
+
+    received = tp["rtp/workstation/velocity"]
+    true_twist = {r["seq"]: r for r in tp["rtp/puma/true_velocity"]}
+    if not all(r["seq"] in true_twist for r in received):
+        print(f"{args.set}: a received velocity has no true twist with its seq", file=sys.stderr)
+        return 1
+    true_received = [{**true_twist[r["seq"]], "sample_time_ns": r["sample_time_ns"]} for r in received]
+    inputs = {"as run": (normalised(pixel), received), "exact pixels": (normalised(exact_pixel), received),
+              "true twist": (normalised(pixel), true_received)}
+    after = a.t_s >= cfg.experiment.settle_s
+    report: dict = {"set": args.set, "seed": args.seed, "Kc": K.tolist(), "estimators": {}}
+    print(f"{args.set}, seed {args.seed}: error at t >= {cfg.experiment.settle_s:g} s against the lab's ground truth "
+          "(mm, x / y / z)")
+    for kind in args.estimators.split(","):
+        report["estimators"][kind] = {}
+        for label, (y, velocities) in inputs.items():
+            b = breakdown(run(cfg, kind, estimates, y, velocities), a.truth, after)
+            report["estimators"][kind][label] = b
+            print(f"{kind:8s} {label:13s} RMS " + " / ".join(f"{v:6.2f}" for v in b["rms_mm"])
+                  + "   mean " + " / ".join(f"{v:7.2f}" for v in b["mean_mm"])
+                  + f"   x: from depth {b['x_from_depth_mm']:.2f}, rest {b['x_rest_mm']:.2f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
