@@ -43,7 +43,7 @@ KINDS = ("thesis", "lmi", "noise_aware", "annealed", "scheduled", "riccati", "ek
 #: the error of the velocities sent over serial (encoder differences through the Jacobian), m/s and rad/s RMS
 VELOCITY_NOISE = (0.004, 0.004)
 #: the initial depth uncertainty (1/m, one sigma of x3 = 1/Z) of the EKF and the Riccati UIO
-EKF_INITIAL_X3_SIGMA = 0.5
+INITIAL_X3_SIGMA = 0.5
 
 
 class EstimatorUnavailableError(Exception):
@@ -373,7 +373,7 @@ def _riccati(cfg: ExperimentConfig):
 
     options = RiccatiOptions(pixel_noise_px=cfg.camera.pixel_noise_px, K_c=cfg.camera.K_c,
                              frame_interval_s=1.0 / cfg.camera.frame_rate_hz, velocity_noise_mps=VELOCITY_NOISE[0],
-                             angular_velocity_noise_radps=VELOCITY_NOISE[1], initial_x3_sigma=EKF_INITIAL_X3_SIGMA)
+                             angular_velocity_noise_radps=VELOCITY_NOISE[1], initial_x3_sigma=INITIAL_X3_SIGMA)
     try:
         return RiccatiObserver(decoupled_D(cfg), options, substep_s=cfg.observer.substep_s,
                                hold=cfg.observer.measurement_hold,
@@ -393,7 +393,7 @@ def _ekf(cfg: ExperimentConfig):
         extra = {"target_model": "random_walk", "q_target": q, "initial_target_velocity_sigma_mps": sigma0}
     options = EKFOptions(pixel_noise_px=cfg.camera.pixel_noise_px, K_c=cfg.camera.K_c,
                          velocity_noise_mps=VELOCITY_NOISE[0], angular_velocity_noise_radps=VELOCITY_NOISE[1],
-                         initial_x3_sigma=EKF_INITIAL_X3_SIGMA,
+                         initial_x3_sigma=INITIAL_X3_SIGMA,
                          x3_limits=cfg.bounds.x3 if cfg.observer.clamp_depth else None, **extra)
     return ExtendedKalmanFilter(options, 1.0 / cfg.camera.frame_rate_hz)
 
