@@ -623,4 +623,70 @@ def _markdown(sets, kinds, seeds, rows, notes, figures, kc_note: str = "") -> st
         if name in figures:
             lines += ["", f"![{name}]({figures[name].name})"]
         lines.append("")
-    return "\n".join(lines)
+    return "\n".join(lines + goal_summary(sets, rows))
+
+
+#: Tables 5-3 and 5-4's averages as printed (m; Table 5-3's z is printed 0.0221, its four sets average 0.0321)
+THESIS_AVERAGES_M = {"exp1": (0.0046, 0.0145, 0.0221), "exp2": (0.0174, 0.0136, 0.0621)}
+#: the study's goals (issue 9): at most the thesis's RMS, within this factor of the EKF's, 5 cm within this time
+EKF_RATIO_GOAL, T5_GOAL_S = 1.5, 2.0
+
+
+def goal_summary(sets: list[str], rows: dict[tuple[str, str], list[dict]]) -> list[str]:
+    """Markdown lines judging the default estimator (``observer.estimator`` of the sets) on the study's goals:
+    the thesis's RMS per set and axis, the thesis's averages per experiment (sets missing from the study count
+    as missing), the EKF's RMS within ``EKF_RATIO_GOAL`` and 5 cm within ``T5_GOAL_S``. Empty without it or the
+    EKF in the study."""
+    from rt_pipeline.config import list_experiments, load_config
+
+    if not sets:
+        return []
+    best = load_config(sets[0]).observer.estimator
+    if not any((name, best) in rows for name in sets) or not any((name, "ekf") in rows for name in sets):
+        return []
+
+    def mean_rms(name: str, kind: str) -> np.ndarray | None:
+        rs = rows.get((name, kind))
+        return np.nanmean(np.array([r["rms"] for r in rs], dtype=float), axis=0) if rs else None
+
+    lines = [f"## Goals: {best} (the default) against the thesis and the EKF", "",
+             f"| set | at most the thesis's RMS (x / y / z) | {best} / ekf RMS | to 5 cm, {best} / ekf (s) |",
+             "|---|---|---|---|"]
+    thesis_met = thesis_pairs = ratio_met = ratio_pairs = t5_met = t5_sets = 0
+    missed: list[str] = []
+    for name in sets:
+        own, ekf, thesis = mean_rms(name, best), mean_rms(name, "ekf"), load_config(name).thesis
+        if own is None:
+            continue
+        met = ["yes" if v <= t else "no" for v, t in zip(own, thesis.rms_m, strict=True)] if thesis else ["n/a"] * 3
+        thesis_met += met.count("yes")
+        thesis_pairs += 3 if thesis else 0
+        ratio = own / ekf if ekf is not None else np.full(3, np.nan)
+        for axis, r in zip("xyz", ratio, strict=True):
+            if np.isfinite(r):
+                ratio_pairs += 1
+                ratio_met += bool(r <= EKF_RATIO_GOAL)
+                if r > EKF_RATIO_GOAL:
+                    missed.append(f"{name} {axis} ({r:.2f})")
+        t5 = [float(np.nanmean([r["t5"] for r in rows[(name, k)]])) if (name, k) in rows else math.nan
+              for k in (best, "ekf")]
+        t5_sets += 1
+        t5_met += bool(t5[0] <= T5_GOAL_S)
+        lines.append(f"| {name} | {' / '.join(met)} | {' / '.join(f'{r:.2f}' for r in ratio)} | "
+                     f"{t5[0]:.2f} / {t5[1]:.2f} |")
+    lines += ["", f"- at most the thesis's RMS: {thesis_met} of {thesis_pairs} set-axis pairs"]
+    for exp, printed in THESIS_AVERAGES_M.items():
+        members = [name for name in list_experiments() if name.startswith(exp)]
+        values = [mean_rms(name, best) if name in sets else None for name in members]
+        if any(v is None for v in values):
+            lines.append(f"- {exp} averages: not judged (the study ran {sum(v is not None for v in values)} of its "
+                         f"{len(members)} sets)")
+            continue
+        avg = np.mean(values, axis=0)
+        verdict = "beaten on every axis" if np.all(avg < printed) else "not beaten on every axis"
+        lines.append(f"- {exp} averages: {' / '.join(f'{1000 * v:.2f}' for v in avg)} mm against the printed "
+                     f"{' / '.join(f'{1000 * v:.1f}' for v in printed)} mm: {verdict}")
+    lines.append(f"- within {EKF_RATIO_GOAL:g}x of the EKF's RMS: {ratio_met} of {ratio_pairs} set-axis pairs"
+                 + (f"; not {', '.join(missed)}" if missed else ""))
+    lines += [f"- to 5 cm within {T5_GOAL_S:g} s: {t5_met} of {t5_sets} sets", ""]
+    return lines

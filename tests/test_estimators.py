@@ -25,16 +25,17 @@ def test_a_set_without_a_common_lyapunov_matrix_is_reported():
 
 
 def test_reproduce_estimators_writes_a_table_and_a_figure(tmp_path):
-    code = main(["reproduce", "--estimators", "lmi,annealed,scheduled,ekf", "--sets", "exp1_set1", "--seeds", "1",
-                 "--duration", "4", "--out", str(tmp_path), "--quiet"])
+    code = main(["reproduce", "--estimators", "lmi,annealed,scheduled,riccati,ekf", "--sets", "exp1_set1",
+                 "--seeds", "1", "--duration", "4", "--out", str(tmp_path), "--quiet"])
     assert code == 0
     text = (tmp_path / "estimators.md").read_text()
-    for kind in ("lmi", "annealed", "scheduled", "ekf", "thesis (Tables 5-3/5-4)"):
+    for kind in ("lmi", "annealed", "scheduled", "riccati", "ekf", "thesis (Tables 5-3/5-4)"):
         assert f"| {kind} |" in text
     assert "annealed: rates 3, 1.88" in text and "V non-increasing at every switch" in text  # its certificate
     assert (tmp_path / "exp1_set1_estimators.png").stat().st_size > 10_000
     assert "Kc re-estimated by Eq. 2-15 from exp1_set1" in text  # the thesis's procedure, by default
     assert not list(tmp_path.glob("*.mcap"))  # recordings are not kept
+    assert "## Goals: riccati (the default)" in text and "| exp1_set1 |" in text.split("## Goals")[1]
 
 
 def test_the_workstation_runs_the_configured_estimator():
@@ -142,3 +143,28 @@ def test_in_the_uub_case_the_camera_s_slower_axis_is_decoupled():
     for name in ("exp1_set1", "exp1_set4", "exp2_set1", "exp2_set2"):  # not UUB: D as configured
         cfg = load_config(name)
         assert decoupled_D(cfg) == cfg.observer.D
+
+
+def test_the_goal_summary_judges_the_default_against_the_thesis_and_the_ekf():
+    from rt_pipeline.config import list_experiments
+    from rt_pipeline.estimators import THESIS_AVERAGES_M, goal_summary
+
+    sets = list_experiments()
+    rows = {}
+    for name in sets:
+        thesis = np.array(load_config(name).thesis.rms_m)
+        rows[(name, "riccati")] = [{"rms": 0.5 * thesis, "t5": 0.5}, {"rms": 0.7 * thesis, "t5": 1.0}]
+        rows[(name, "ekf")] = [{"rms": 0.6 * thesis / 1.4, "t5": 0.2}] * 2  # the default at 1.4x the EKF
+    rows[("exp2_set1", "ekf")] = [{"rms": 0.6 * np.array(load_config("exp2_set1").thesis.rms_m) / 2.0, "t5": 0.2}]
+    rows[("exp2_set3", "riccati")][0] = {"rms": 1.9 * np.array(load_config("exp2_set3").thesis.rms_m), "t5": 3.5}
+    text = "\n".join(goal_summary(sets, rows))
+    assert "## Goals: riccati (the default)" in text
+    assert "at most the thesis's RMS: 18 of 21 set-axis pairs" in text  # exp2_set3: 1.3x the thesis on each axis
+    assert "| exp2_set3 | no / no / no |" in text
+    assert "within 1.5x of the EKF's RMS: 15 of 21 set-axis pairs; not exp2_set1 x (2.00)" in text
+    assert "exp2_set3 x (" in text and "to 5 cm within 2 s: 6 of 7 sets" in text
+    exp1 = 0.6 * np.mean([load_config(n).thesis.rms_m for n in sets if n.startswith("exp1")], axis=0)
+    verdict = "beaten on every axis" if np.all(exp1 < THESIS_AVERAGES_M["exp1"]) else "not beaten on every axis"
+    assert f"exp1 averages: {' / '.join(f'{1000 * v:.2f}' for v in exp1)} mm" in text and verdict in text
+    assert goal_summary(sets, {k: v for k, v in rows.items() if k[1] != "ekf"}) == []  # no EKF: no judgement
+    assert "exp2 averages: not judged" in "\n".join(goal_summary(["exp1_set1"], rows))
