@@ -649,11 +649,18 @@ def goal_summary(sets: list[str], rows: dict[tuple[str, str], list[dict]]) -> li
         rs = rows.get((name, kind))
         return np.nanmean(np.array([r["rms"] for r in rs], dtype=float), axis=0) if rs else None
 
+    def position_rms(name: str, kind: str) -> float:
+        """The RMS of |e| (all axes together: the root of the per-axis mean squares), mean over seeds."""
+        rs = rows.get((name, kind))
+        return float(np.nanmean(np.linalg.norm(np.array([r["rms"] for r in rs], dtype=float), axis=1))) if rs \
+            else math.nan
+
     lines = [f"## Goals: {best} (the default) against the thesis and the EKF", "",
-             f"| set | at most the thesis's RMS (x / y / z) | {best} / ekf RMS | to 5 cm, {best} / ekf (s) |",
-             "|---|---|---|---|"]
-    thesis_met = thesis_pairs = ratio_met = ratio_pairs = t5_met = t5_sets = 0
+             f"| set | at most the thesis's RMS (x / y / z) | {best} / ekf RMS (x / y / z) | {best} / ekf RMS of "
+             f"abs(e) | to 5 cm, {best} / ekf (s) |", "|---|---|---|---|---|"]
+    thesis_met = thesis_pairs = ratio_met = ratio_pairs = t5_met = t5_sets = set_met = set_count = 0
     missed: list[str] = []
+    set_missed: list[str] = []
     for name in sets:
         own, ekf, thesis = mean_rms(name, best), mean_rms(name, "ekf"), load_config(name).thesis
         if own is None:
@@ -668,11 +675,17 @@ def goal_summary(sets: list[str], rows: dict[tuple[str, str], list[dict]]) -> li
                 ratio_met += bool(r <= EKF_RATIO_GOAL)
                 if r > EKF_RATIO_GOAL:
                     missed.append(f"{name} {axis} ({r:.2f})")
+        whole = position_rms(name, best) / position_rms(name, "ekf")
+        if math.isfinite(whole):
+            set_count += 1
+            set_met += bool(whole <= EKF_RATIO_GOAL)
+            if whole > EKF_RATIO_GOAL:
+                set_missed.append(f"{name} ({whole:.2f})")
         t5 = [float(np.nanmean([r["t5"] for r in rows[(name, k)]])) if (name, k) in rows else math.nan
               for k in (best, "ekf")]
         t5_sets += 1
         t5_met += bool(t5[0] <= T5_GOAL_S)
-        lines.append(f"| {name} | {' / '.join(met)} | {' / '.join(f'{r:.2f}' for r in ratio)} | "
+        lines.append(f"| {name} | {' / '.join(met)} | {' / '.join(f'{r:.2f}' for r in ratio)} | {whole:.2f} | "
                      f"{t5[0]:.2f} / {t5[1]:.2f} |")
     lines += ["", f"- at most the thesis's RMS: {thesis_met} of {thesis_pairs} set-axis pairs"]
     for exp, printed in THESIS_AVERAGES_M.items():
@@ -688,5 +701,7 @@ def goal_summary(sets: list[str], rows: dict[tuple[str, str], list[dict]]) -> li
                      f"{' / '.join(f'{1000 * v:.1f}' for v in printed)} mm: {verdict}")
     lines.append(f"- within {EKF_RATIO_GOAL:g}x of the EKF's RMS: {ratio_met} of {ratio_pairs} set-axis pairs"
                  + (f"; not {', '.join(missed)}" if missed else ""))
+    lines.append(f"- within {EKF_RATIO_GOAL:g}x of the EKF's RMS of abs(e) (the position error, all axes together): "
+                 f"{set_met} of {set_count} sets" + (f"; not {', '.join(set_missed)}" if set_missed else ""))
     lines += [f"- to 5 cm within {T5_GOAL_S:g} s: {t5_met} of {t5_sets} sets", ""]
     return lines

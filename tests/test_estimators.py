@@ -163,6 +163,8 @@ def test_the_goal_summary_judges_the_default_against_the_thesis_and_the_ekf():
     assert "| exp2_set3 | no / no / no |" in text
     assert "within 1.5x of the EKF's RMS: 15 of 21 set-axis pairs; not exp2_set1 x (2.00)" in text
     assert "exp2_set3 x (" in text and "to 5 cm within 2 s: 6 of 7 sets" in text
+    # all axes together: |e| RMS = the root of the summed per-axis mean squares; exp2_set1 at 2x, exp2_set3 below
+    assert "RMS of abs(e) (the position error, all axes together): 5 of 7 sets; not exp2_set1 (2.00), exp2_set3" in text
     exp1 = 0.6 * np.mean([load_config(n).thesis.rms_m for n in sets if n.startswith("exp1")], axis=0)
     verdict = "beaten on every axis" if np.all(exp1 < THESIS_AVERAGES_M["exp1"]) else "not beaten on every axis"
     assert f"exp1 averages: {' / '.join(f'{1000 * v:.2f}' for v in exp1)} mm" in text and verdict in text
