@@ -29,34 +29,11 @@ sys.path.insert(0, str(ROOT))
 
 from rt_pipeline.analysis import analyse, relative_position  # noqa: E402
 from rt_pipeline.config import load_config  # noqa: E402
-from rt_pipeline.core.velocity_buffer import VelocityBuffer  # noqa: E402
-from rt_pipeline.estimators import make_estimator, thesis_kc  # noqa: E402
+from rt_pipeline.estimators import run_on_recording, thesis_kc  # noqa: E402
 from rt_pipeline.experiment import make_gains  # noqa: E402
 from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording  # noqa: E402
 from rt_pipeline.launch import run_lockstep  # noqa: E402
 from rt_pipeline.reproduce import _with_duration  # noqa: E402
-
-
-def run(cfg, kind: str, estimates: list[dict], y: np.ndarray, velocities: list[dict]) -> np.ndarray:
-    """The estimator on every frame, each frame given the velocity samples the workstation had received by then
-    (``velocities_used``, as ``estimators.run_on_recording`` does); positions (n, 3)."""
-    est = make_estimator(cfg, kind)
-    buffer = VelocityBuffer()
-    t0 = estimates[0]["sample_time_ns"]
-    velocity = buffer.callable_s(t0)
-    fed = 0
-    out = []
-    for k, e in enumerate(estimates):
-        while fed < min(e.get("velocities_used", 0), len(velocities)):
-            v = velocities[fed]
-            buffer.add(v["sample_time_ns"], (*v["v_c"], *v["omega"]))
-            fed += 1
-        if k == 0:
-            est.reset(0.0, y[0], 1.0 / cfg.observer.initial_depth_m)
-        else:
-            est.update((e["sample_time_ns"] - t0) / 1e9, (float(y[k, 0]), float(y[k, 1])), velocity)
-        out.append(est.position)
-    return np.array(out)
 
 
 def breakdown(position: np.ndarray, truth: np.ndarray, after: np.ndarray) -> dict:
@@ -95,28 +72,22 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.set}: a frame was not tracked; this breakdown needs every frame", file=sys.stderr)
         return 1
     exact = relative_position(tp["rtp/puma/truth"], tp["rtp/two_link/truth"], t_ns)
-    exact_pixel = (exact / exact[:, 2:3]) @ np.array(cfg.camera.K_c_true).T
-    Kinv = np.linalg.inv(K)
-
-    def normalised(px: np.ndarray) -> np.ndarray:
-        return (np.column_stack([px[:, :2], np.ones(len(px))]) @ Kinv.T)[:, :2]
-
+    exact_pixel = ((exact / exact[:, 2:3]) @ np.array(cfg.camera.K_c_true).T)[:, :2]
     received = tp["rtp/workstation/velocity"]
     true_twist = {r["seq"]: r for r in tp["rtp/puma/true_velocity"]}
     if not all(r["seq"] in true_twist for r in received):
         print(f"{args.set}: a received velocity has no true twist with its seq", file=sys.stderr)
         return 1
     true_received = [{**true_twist[r["seq"]], "sample_time_ns": r["sample_time_ns"]} for r in received]
-    inputs = {"as run": (normalised(pixel), received), "exact pixels": (normalised(exact_pixel), received),
-              "true twist": (normalised(pixel), true_received)}
+    inputs = {"as run": (None, received), "exact pixels": (exact_pixel, received), "true twist": (None, true_received)}
     after = a.t_s >= cfg.experiment.settle_s
     report: dict = {"set": args.set, "seed": args.seed, "Kc": K.tolist(), "estimators": {}}
     print(f"{args.set}, seed {args.seed}: error at t >= {cfg.experiment.settle_s:g} s against the lab's ground truth "
           "(mm, x / y / z)")
     for kind in args.estimators.split(","):
         report["estimators"][kind] = {}
-        for label, (y, velocities) in inputs.items():
-            b = breakdown(run(cfg, kind, estimates, y, velocities), a.truth, after)
+        for label, (pixels, velocities) in inputs.items():
+            b = breakdown(run_on_recording(rec, cfg, kind, pixels, velocities).position, a.truth, after)
             report["estimators"][kind][label] = b
             print(f"{kind:8s} {label:13s} RMS " + " / ".join(f"{v:6.2f}" for v in b["rms_mm"])
                   + "   mean " + " / ".join(f"{v:7.2f}" for v in b["mean_mm"])

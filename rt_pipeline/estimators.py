@@ -412,10 +412,13 @@ class EstimatorRun:
         return replace(recorded, estimate=self.position, valid=np.all(np.isfinite(self.position), axis=1))
 
 
-def run_on_recording(rec, cfg: ExperimentConfig, kind: str) -> EstimatorRun:
+def run_on_recording(rec, cfg: ExperimentConfig, kind: str, pixels=None, velocities=None) -> EstimatorRun:
     """The estimator on the recording's own measurements: the tracked pixel of each frame (the tracker is
     deterministic, so these are exactly what the workstation measured), normalised through the configured Kc,
-    and the velocity samples the workstation had received by then (``Estimate.velocities_used``)."""
+    and the velocity samples the workstation had received by then (``Estimate.velocities_used``).
+
+    ``pixels`` (one [u, v] per estimate) and ``velocities`` (records like ``rtp/workstation/velocity``'s) replace
+    the recorded ones, e.g. by the true projection or the true twist (``benchmarks/bias_breakdown.py``)."""
     import time
 
     from rt_pipeline.core.tracker import MarkerTracker
@@ -425,21 +428,22 @@ def run_on_recording(rec, cfg: ExperimentConfig, kind: str) -> EstimatorRun:
 
     estimator = make_estimator(cfg, kind)
     tracker = MarkerTracker(tracker_config(cfg), np.array(cfg.camera.K_c))
-    velocities = rec.topics.get("rtp/workstation/velocity", [])
+    if velocities is None:
+        velocities = rec.topics.get("rtp/workstation/velocity", [])
     buffer = VelocityBuffer()
     fed = 0
     t_first = None
     last_ns = 0
     out, times, costs = [], [], []
     gap_ns = cfg.observer.max_measurement_gap_s * 1e9
-    for e in rec.topics.get("rtp/observer/estimate", []):
+    for k, e in enumerate(rec.topics.get("rtp/observer/estimate", [])):
         while fed < min(e.get("velocities_used", 0), len(velocities)):
             v = velocities[fed]
             buffer.add(v["sample_time_ns"], (*v["v_c"], *v["omega"]))
             fed += 1
         t_ns = e["sample_time_ns"]
         if not e["flags"] & Estimate.FLAG_NO_MEASUREMENT:
-            y = tracker.normalise(*e["pixel"])
+            y = tracker.normalise(*(e["pixel"] if pixels is None else pixels[k]))
             start = time.perf_counter_ns()
             if t_first is None:
                 t_first = t_ns

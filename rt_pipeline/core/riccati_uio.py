@@ -103,6 +103,9 @@ class RiccatiObserver(UnknownInputObserver):
                  hold: str = "linear", x3_limits: tuple[float, float] | None = None) -> None:
         self.channel, self.decoupled = decoupled_channels(D)
         super().__init__(riccati_matrices(D), substep_s=substep_s, hold=hold, x3_limits=x3_limits)
+        E = self._E  # constant: I + C E once
+        self._ice = ((1.0 + E[0][0], E[0][1]), (E[1][0], 1.0 + E[1][1]))
+        self._k_j = float(self.matrices.K[self.decoupled, self.decoupled])
         self.options = options
         R = pixel_to_normalised_covariance(options.pixel_noise_px, options.K_c)
         i, j = self.channel, self.decoupled
@@ -129,9 +132,8 @@ class RiccatiObserver(UnknownInputObserver):
         self.gain = (k_i, k_3)
         i, j = self.channel, self.decoupled
         K = [[0.0, 0.0], [0.0, 0.0], [0.0, 0.0]]
-        K[i][i], K[2][i], K[j][j] = k_i, k_3, float(self.matrices.K[j, j])
-        E = self._E
-        ice = ((1.0 + E[0][0], E[0][1]), (E[1][0], 1.0 + E[1][1]))  # I + C E
+        K[i][i], K[2][i], K[j][j] = k_i, k_3, self._k_j
+        ice = self._ice
         self._N = tuple((-row[0], -row[1], 0.0) for row in K)
         self._L = tuple((row[0] * ice[0][0] + row[1] * ice[1][0], row[0] * ice[0][1] + row[1] * ice[1][1])
                         for row in K)
