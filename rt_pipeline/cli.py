@@ -380,6 +380,13 @@ def _estimator_names() -> tuple[str, ...]:
     return next(f.metadata["choices"] for f in dataclasses.fields(ObserverOptions) if f.name == "estimator")
 
 
+def _estimator_kinds() -> tuple[str, ...]:
+    """What ``rtp reproduce --estimators`` can compare (``rt_pipeline.estimators.KINDS``)."""
+    from rt_pipeline.estimators import KINDS
+
+    return KINDS
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     from rt_pipeline.io.recorder import read_recording
     from rt_pipeline.replay import replay
@@ -536,8 +543,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", default="out/reproduce")
     p.add_argument("--keep-recordings", action="store_true", help="keep every run's MCAP (about 80 MB each)")
     p.add_argument("--estimators", default=None,
-                   help="compare estimators on identical recordings: comma-separated from thesis, lmi, "
-                        "noise_aware, annealed, scheduled, riccati, ekf")
+                   help="compare estimators on identical recordings: comma-separated from "
+                        + ", ".join(_estimator_kinds()))
     p.add_argument("--kc", choices=("reestimated", "calibrated"), default="reestimated",
                    help="with --estimators: the Kc every estimator uses; reestimated (default): by Eq. 2-15 from a "
                         "calibration run of exp1_set1, for every set, as the thesis did; calibrated: the configured")
