@@ -29,7 +29,7 @@ from rt_pipeline.experiment import make_gains  # noqa: E402
 from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording  # noqa: E402
 from rt_pipeline.launch import run_lockstep  # noqa: E402
 
-KINDS = ("lmi", "noise_aware", "annealed", "riccati", "ekf")
+KINDS = ("lmi", "scheduled", "riccati", "ekf")
 
 
 def slowed(cfg, s: float):

@@ -247,7 +247,7 @@ class BoundsConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class ObserverOptions:
-    estimator: str = _f("riccati", choices=("uio", "noise_aware", "annealed", "scheduled", "riccati", "ekf"),
+    estimator: str = _f("riccati", choices=("uio", "scheduled", "riccati", "ekf"),
                         doc="uio: the UIO with `gains`; the others: rt_pipeline.estimators")
     gains: str = _f("design", choices=("design", "thesis"), doc="design: LMI at start-up; thesis: the set's K, Y")
     a_matrix: str = _f("nominal", choices=("nominal", "thesis"))

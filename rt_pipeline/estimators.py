@@ -4,14 +4,6 @@ Kinds (``observer.estimator`` in a config, or ``rtp reproduce --estimators``):
 
 * ``thesis``: the UIO with the set's printed K and Y;
 * ``lmi``: the UIO with gains from Eq. 3-23 (``rt_pipeline.core.lmi_design``, A nominal);
-* ``noise_aware``: the UIO with gains that minimise the H-infinity gain from pixel noise to the error for a
-  certified decay rate (``rt_pipeline.core.noise_aware``), at the rate whose predicted steady-state RMS is
-  smallest: the initial error decaying at the design's depth rate against the noise from the pixel noise (the
-  sensor model's, through a Lyapunov equation at the set's nominal motion), over the set's settle window
-  (``predicted_rms_m``): a choice made on the model, not on emulated runs;
-* ``annealed``: the UIO switched down a ladder of noise-aware designs as its error falls (fast at first, then
-  ever less noise let through), on a schedule from the same model and a dwell-time certificate at every switch
-  (``rt_pipeline.core.switching``); its gain falls over the run as a Kalman filter's does;
 * ``scheduled``: the UIO with gains scheduled on the measured velocities over the set's motion box, one common
   Lyapunov matrix for every vertex (``rt_pipeline.core.scheduling``; quadratic stability under any variation of
   the velocities inside the box);
@@ -39,7 +31,7 @@ import numpy as np
 
 from rt_pipeline.config import ExperimentConfig
 
-KINDS = ("thesis", "lmi", "noise_aware", "annealed", "scheduled", "riccati", "ekf")
+KINDS = ("thesis", "lmi", "scheduled", "riccati", "ekf")
 #: the error of the velocities sent over serial (encoder differences through the Jacobian), m/s and rad/s RMS
 VELOCITY_NOISE = (0.004, 0.004)
 #: the initial depth uncertainty (1/m, one sigma of x3 = 1/Z) of the EKF and the Riccati UIO
@@ -58,14 +50,6 @@ def make_estimator(cfg: ExperimentConfig, kind: str):
         return make_observer(cfg, make_gains(cfg, gains="thesis", find_max_beta=False).matrices)
     if kind == "lmi":
         return make_observer(cfg, make_gains(cfg, gains="design", find_max_beta=False).matrices)
-    if kind == "noise_aware":
-        return make_observer(cfg, _noise_aware_matrices(cfg))
-    if kind == "annealed":
-        from rt_pipeline.core.switching import SwitchedObserver
-
-        limits = cfg.bounds.x3 if cfg.observer.clamp_depth else None
-        return SwitchedObserver(_annealed_gains(cfg), substep_s=cfg.observer.substep_s,
-                                hold=cfg.observer.measurement_hold, x3_limits=limits)
     if kind == "scheduled":
         return _scheduled(cfg)
     if kind == "riccati":
@@ -73,262 +57,6 @@ def make_estimator(cfg: ExperimentConfig, kind: str):
     if kind == "ekf":
         return _ekf(cfg)
     raise ValueError(f"unknown estimator {kind!r}; one of {KINDS}")
-
-
-def _point(cfg: ExperimentConfig):
-    from rt_pipeline.core.noise_aware import OperatingPoint
-
-    X0, Y0 = cfg.scene.target_start_in_camera_m
-    return OperatingPoint.from_position((X0, Y0, cfg.scene.camera_height_m), cfg.camera_motion.linear_mps,
-                                        cfg.camera_motion.angular_radps)
-
-
-_NOISE_AWARE_CACHE: dict = {}
-#: the rate each noise-aware design chose and what the model predicted for it, per config (for the reports)
-NOISE_AWARE_CHOICES: dict = {}
-#: the decay rates the noise-aware choice considers (1/s)
-RATE_RANGE = (0.1, 3.0)
-
-
-def predicted_rms_m(alpha: float, noise_per_rate_m: float, depth_rate_per_rate: float, initial_error_m: float,
-                    settle_s: float, end_s: float) -> float:
-    """The steady-state RMS position error over [settle, end] the model predicts for a decay rate ``alpha``:
-    the initial error decaying at the depth rate r = ``depth_rate_per_rate`` alpha, e0 exp(-r t), mean-squared
-    over the window, plus the noise variance, the noise RMS growing as ``noise_per_rate_m`` alpha (the Lyapunov
-    covariance of the pixel noise is linear in the rate along the Pareto front: 52 mm per 1/s for exp2_set1,
-    8.6 for exp1_set1, within 3 % from 0.15 to 2.5 1/s)."""
-    r = depth_rate_per_rate * alpha
-    window = max(end_s - settle_s, 1e-9)
-    transient = initial_error_m ** 2 * (math.exp(-2 * r * settle_s) - math.exp(-2 * r * end_s)) / (2 * r * window)
-    return math.sqrt(transient + (noise_per_rate_m * alpha) ** 2)
-
-
-def _initial_error_m(cfg: ExperimentConfig) -> float:
-    """The position error the observer starts with: the true depth at t = 0 against ``observer.initial_depth_m``,
-    along the ray of the target's start (the scene's numbers, known before any run)."""
-    X0, Y0 = cfg.scene.target_start_in_camera_m
-    Z0 = cfg.scene.camera_height_m
-    return abs(Z0 - cfg.observer.initial_depth_m) * math.sqrt(1.0 + (X0 / Z0) ** 2 + (Y0 / Z0) ** 2)
-
-
-def _design_key(cfg: ExperimentConfig) -> tuple[str, ...]:
-    """What a noise-aware design depends on (the cache key)."""
-    return (repr(cfg.observer), repr(cfg.camera), repr(cfg.scene), repr(cfg.camera_motion), repr(cfg.experiment))
-
-
-def _noise_aware_design(cfg: ExperimentConfig, alpha: float):
-    """One noise-aware design (``rt_pipeline.core.noise_aware``) at decay rate alpha for the set's nominal motion
-    and its sensor model's pixel noise."""
-    from rt_pipeline.core.noise_aware import NoiseAwareOptions, NoiseModel, design_noise_aware
-
-    noise = NoiseModel(cfg.camera.pixel_noise_px, cfg.camera.K_c, 1.0 / cfg.camera.frame_rate_hz)
-    options = NoiseAwareOptions(decay_rate=alpha, beta=float(cfg.observer.beta), noise=noise, search_points=7,
-                                refine_iterations=6)
-    return design_noise_aware(cfg.observer.D, _point(cfg), options)
-
-
-def _noise_aware_matrices(cfg: ExperimentConfig):
-    """Gains for the decay rate whose predicted steady-state RMS (``predicted_rms_m``) is smallest: the trade-off
-    between speed of convergence and amplification of pixel noise, chosen on the model, not on emulated runs.
-
-    One design at 0.5 1/s gives the noise and the depth rate per unit rate; the predicted RMS over the set's
-    settle window picks the rate; a design there re-measures both (a secant through the two designs) and the
-    rate is picked again, and designed once more if it moved by more than 10 %. Two or three designs, a few
-    seconds; cached per config."""
-    key = _design_key(cfg)
-    if key in _NOISE_AWARE_CACHE:
-        return _NOISE_AWARE_CACHE[key]
-    e0, settle, end = _initial_error_m(cfg), cfg.experiment.settle_s, cfg.experiment.duration_s
-    alphas = np.geomspace(*RATE_RANGE, 400)
-
-    def pick(noise_per_rate: float, depth_per_rate: float) -> float:
-        pred = [predicted_rms_m(a, noise_per_rate, depth_per_rate, e0, settle, end) for a in alphas]
-        return float(alphas[int(np.argmin(pred))])
-
-    def slopes(d, alpha: float) -> tuple[float, float]:
-        return float(np.linalg.norm(d.rms_position_m)) / alpha, d.depth_rate / alpha
-
-    probe = _noise_aware_design(cfg, 0.5)
-    if not probe.feasible:
-        raise EstimatorUnavailableError(f"noise-aware design at 0.5 1/s: {probe.reason}")
-    designs = {0.5: probe}
-    alpha = pick(*slopes(probe, 0.5))
-    for _ in range(2):
-        trial = _noise_aware_design(cfg, alpha)
-        while not trial.feasible and alpha > RATE_RANGE[0]:
-            alpha *= 0.85
-            trial = _noise_aware_design(cfg, alpha)
-        if not trial.feasible:
-            break
-        designs[alpha] = trial
-        a1, a2 = min(designs), max(designs)  # the secant through the slowest and the fastest design so far
-        if a1 == a2:
-            break
-        d1, d2 = designs[a1], designs[a2]
-        n1, n2 = np.linalg.norm(d1.rms_position_m), np.linalg.norm(d2.rms_position_m)
-        again = pick(float((n2 - n1) / (a2 - a1)), float((d2.depth_rate - d1.depth_rate) / (a2 - a1)))
-        if abs(again - alpha) <= 0.1 * alpha:
-            break
-        alpha = again
-    best_alpha = min(designs, key=lambda a: predicted_rms_m(a, *slopes(designs[a], a), e0, settle, end))
-    best = designs[best_alpha]
-    NOISE_AWARE_CHOICES[key] = {"decay_rate": best_alpha, "depth_rate": best.depth_rate,
-                                "noise_m": float(np.linalg.norm(best.rms_position_m)),
-                                "predicted_rms_m": predicted_rms_m(best_alpha, *slopes(best, best_alpha), e0, settle,
-                                                                   end),
-                                "initial_error_m": e0, "designs": len(designs)}
-    _NOISE_AWARE_CACHE[key] = best.matrices
-    return best.matrices
-
-
-_ANNEALED_CACHE: dict = {}
-#: the ladder ratio of the annealed UIO: each rung's rate is the one above divided by this
-LADDER_RATIO = 1.6
-
-
-def _annealed_gains(cfg: ExperimentConfig):
-    """The annealed UIO's ladder (``rt_pipeline.core.switching``): rates from the fastest useful one,
-    e0 / (sqrt(3) n) with n the noise per unit rate of a probe design at 0.5 1/s (capped at ``RATE_RANGE[1]``),
-    down by ``LADDER_RATIO`` to ``RATE_RANGE[0]``; a noise-aware design per rung (kept if its depth rate and noise
-    floor are below the rung before); the switch times from (S1) with each design's own depth rate and noise
-    floor (``rung_schedule``), delayed to their dwell times. Chosen on the model and on tuning seeds 1-2 (the
-    per-rung schedule against the one-probe alpha* rule), not on the judged seeds. Cached per config."""
-    from rt_pipeline.core.switching import SwitchedGains, rung_schedule
-
-    key = _design_key(cfg)
-    if key in _ANNEALED_CACHE:
-        return _ANNEALED_CACHE[key]
-    stored = load_designed_ladder(key)
-    if stored is not None:
-        _ANNEALED_CACHE[key] = stored
-        return stored
-
-    probe = _noise_aware_design(cfg, 0.5)
-    if not probe.feasible:
-        raise EstimatorUnavailableError(f"annealed: noise-aware design at 0.5 1/s: {probe.reason}")
-    n = float(np.linalg.norm(probe.rms_position_m)) / 0.5
-    e0 = _initial_error_m(cfg)
-    top = min(RATE_RANGE[1], e0 / (math.sqrt(3.0) * n))
-    ladder = [top]
-    while ladder[-1] / LADDER_RATIO >= RATE_RANGE[0]:
-        ladder.append(ladder[-1] / LADDER_RATIO)
-    rungs, designs = [], []
-    for alpha in ladder:
-        trial = probe if alpha == 0.5 else _noise_aware_design(cfg, alpha)
-        if trial.feasible and (not designs or (trial.depth_rate < designs[-1].depth_rate and _floor_m(trial)
-                                               < _floor_m(designs[-1]))):
-            rungs.append(alpha)
-            designs.append(trial)
-    if not designs:
-        raise EstimatorUnavailableError("annealed: no rung of the ladder is feasible")
-    planned = rung_schedule([x.depth_rate for x in designs], [_floor_m(x) for x in designs], e0,
-                            cfg.experiment.duration_s)
-    k = len(planned) + 1  # the rungs the run reaches
-    gains = SwitchedGains.certify([x.matrices for x in designs[:k]], [x.P for x in designs[:k]], rungs[:k],
-                                  [x.certified_error_rate for x in designs[:k]], planned)
-    _ANNEALED_CACHE[key] = gains
-    store_designed_ladder(key, gains)
-    return gains
-
-
-# -- the annealed UIO's ladder on disk: 8-9 s of design, done once per config and code version --------------
-_LADDER_FIELDS = ("A", "C", "D", "K", "Y", "E", "M", "N", "L")
-
-
-def design_cache_dir():
-    """Where designed ladders are kept: ``$RTP_DESIGN_CACHE`` ("off": nowhere), else
-    ``$XDG_CACHE_HOME/rt-pipeline/designs`` (``~/.cache/...``)."""
-    import os
-    from pathlib import Path
-
-    root = os.environ.get("RTP_DESIGN_CACHE")
-    if root == "off":
-        return None
-    if root:
-        return Path(root)
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "rt-pipeline" / "designs"
-
-
-def _ladder_file(key: tuple[str, ...]):
-    """The file of a config's ladder: its name hashes the design key, the source of every module the design
-    depends on and the solvers' versions, so a change to any of them designs afresh."""
-    import contextlib
-    import hashlib
-    from importlib import metadata
-    from pathlib import Path
-
-    folder = design_cache_dir()
-    if folder is None:
-        return None
-    core = Path(__file__).resolve().parent / "core"
-    h = hashlib.sha256(repr(key).encode())
-    for source in (Path(__file__), core / "noise_aware.py", core / "switching.py", core / "uio_matrices.py",
-                   core / "lmi_design.py"):
-        h.update(source.read_bytes())
-    for package in ("cvxpy", "clarabel", "scs", "numpy"):
-        with contextlib.suppress(metadata.PackageNotFoundError):
-            h.update(f"{package}={metadata.version(package)}".encode())
-    return folder / f"annealed-{h.hexdigest()[:24]}.npz"
-
-
-def store_designed_ladder(key: tuple[str, ...], gains) -> None:
-    """Write the ladder (npz, no pickle) atomically; a cache that cannot be written is skipped, not an error."""
-    import os
-    import tempfile
-
-    path = _ladder_file(key)
-    if path is None:
-        return
-    arrays = {f"{name}{i}": getattr(m, name) for i, m in enumerate(gains.matrices) for name in _LADDER_FIELDS}
-    arrays |= {f"P{i}": p for i, p in enumerate(gains.P)}
-    for name in ("rates", "certified_rates", "switch_times_s", "mu", "dwell_s"):
-        arrays[name] = np.array(getattr(gains, name), dtype=float)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.replace(tmp, path)
-    except OSError:
-        pass
-
-
-def load_designed_ladder(key: tuple[str, ...]):
-    """The stored ladder of this design key and code version, or None."""
-    from rt_pipeline.core.switching import SwitchedGains
-    from rt_pipeline.core.uio_matrices import ObserverMatrices
-
-    path = _ladder_file(key)
-    if path is None or not path.exists():
-        return None
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            n = len(z["rates"])
-            matrices = tuple(ObserverMatrices(**{name: z[f"{name}{i}"] for name in _LADDER_FIELDS}) for i in range(n))
-            return SwitchedGains(matrices, tuple(z[f"P{i}"] for i in range(n)),
-                                 *(tuple(float(v) for v in z[name]) for name in
-                                   ("rates", "certified_rates", "switch_times_s", "mu", "dwell_s")))
-    except (OSError, KeyError, ValueError):
-        return None  # unreadable: design afresh
-
-
-def _floor_m(design) -> float:
-    """The RMS position error a noise-aware design settles to from pixel noise (its Lyapunov covariance)."""
-    return float(np.linalg.norm(design.rms_position_m))
-
-
-def annealed_choice(cfg: ExperimentConfig) -> dict:
-    """The annealed UIO's ladder for this config (designing it if needed): rates, switch times, certificate."""
-    g = _annealed_gains(cfg)
-    return {"rates": g.rates, "switch_times_s": g.switch_times_s, "dwell_s": g.dwell_s,
-            "certificate": g.certificate()}
-
-
-def noise_aware_choice(cfg: ExperimentConfig) -> dict:
-    """What ``_noise_aware_matrices`` chose for this config (designing it if needed)."""
-    _noise_aware_matrices(cfg)
-    key = _design_key(cfg)
-    return NOISE_AWARE_CHOICES[key]
 
 
 def _scheduled(cfg: ExperimentConfig):
@@ -531,14 +259,6 @@ def compare(sets: list[str], seeds: int, kinds: tuple[str, ...], out_dir, durati
             from rt_pipeline.experiment import make_gains
 
             gains = make_gains(cfg, find_max_beta=False)
-            if "annealed" in kinds:
-                try:
-                    c = annealed_choice(cfg)
-                    notes[(name, "annealed ladder")] = (
-                        "annealed: rates " + ", ".join(f"{a:.3g}" for a in c["rates"]) + " 1/s, switched at "
-                        + ", ".join(f"{t:.2f}" for t in c["switch_times_s"]) + f" s; {c['certificate']}")
-                except EstimatorUnavailableError:
-                    pass
             if decoupled_D(cfg) != cfg.observer.D and {"riccati", "ekf"} & set(kinds):
                 axis = "x" if decoupled_D(cfg)[0][0] else "y"
                 notes[(name, "decoupling")] = (
@@ -597,11 +317,10 @@ def _markdown(sets, kinds, seeds, rows, notes, figures, kc_note: str = "") -> st
     lines = [f"# Estimators on identical recordings ({seeds} judged seeds from {JUDGED_SEED0}, lockstep)", "",
              "RMS over t >= settle (mm, mean +- spread over seeds); times to 5 cm and 2 cm (s, mean; nan: not "
              "reached); median compute per frame (us).", "", kc_note, "",
-             "Guarantees, all at the set's nominal velocities as the designs assume (DESIGN.md section 5): lmi, "
-             "noise_aware: the one design's certified decay rate; scheduled: one common Lyapunov matrix over the "
-             "velocity box (quadratic stability for any variation inside it); annealed: the dwell-time "
-             "certificate under each table (the Lyapunov function never rises at a switch); riccati: not at "
-             "nominal velocities but along the measured ones, the Kalman-Bucy filter's for its linearisation at the "
+             "Guarantees: thesis and lmi, the design's certified decay rate at the set's nominal velocities (the "
+             "thesis's A is not the plant's linearisation, see docs/ARCHITECTURE.md); scheduled: one common "
+             "Lyapunov matrix over the velocity box (quadratic stability for any variation inside it); riccati: "
+             "along the measured velocities, the Kalman-Bucy filter's for its linearisation at the "
              "estimate (local, as the EKF's); ekf: none.", ""]
     for name in sets:
         thesis = load_config(name).thesis
@@ -621,7 +340,7 @@ def _markdown(sets, kinds, seeds, rows, notes, figures, kc_note: str = "") -> st
             t2 = np.nanmean([r["t2"] for r in rs]) if any(np.isfinite(r["t2"]) for r in rs) else float("nan")
             us = np.nanmedian([r["us"] for r in rs])
             lines.append(f"| {kind} | {cells[0]} | {cells[1]} | {cells[2]} | {t5:.2f} | {t2:.2f} | {us:.0f} |")
-        for note in ("annealed ladder", "decoupling"):
+        for note in ("decoupling",):
             if (name, note) in notes:
                 lines += ["", notes[(name, note)]]
         if name in figures:

@@ -58,13 +58,13 @@ from rt_pipeline.core.lmi_design import (
     max_feasible_beta,
     solve_problem,
 )
-from rt_pipeline.core.noise_aware import free_directions
 from rt_pipeline.core.perspective import f_jacobian
 from rt_pipeline.core.uio import UnknownInputObserver
 from rt_pipeline.core.uio_matrices import (
     C_IMAGE,
     ObserverMatrices,
     check_identities,
+    free_directions,
     nominal_A,
     observer_matrices,
     separation_matrices,

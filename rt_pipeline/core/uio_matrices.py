@@ -80,6 +80,18 @@ def separation_matrices(C: ArrayLike, D: ArrayLike) -> tuple[Array, Array]:
     return -D @ CD_pinv, np.eye(C.shape[0]) - CD @ CD_pinv
 
 
+def free_directions(C: ArrayLike, D: ArrayLike) -> Array:
+    """U (p x r): an orthonormal basis of the range of G = I - (CD)(CD)^+, so that Y G = (Y U) U^T (Eq. 3-6: the
+    part of Y that acts). Each column is signed so that its largest entry is positive (for D = e1, U = e2)."""
+    _, G = separation_matrices(C, D)
+    w, V = np.linalg.eigh(0.5 * (G + G.T))
+    U = V[:, w > 0.5]
+    for j in range(U.shape[1]):
+        if U[np.argmax(np.abs(U[:, j])), j] < 0:
+            U[:, j] = -U[:, j]
+    return U
+
+
 def observer_matrices(A: ArrayLike, C: ArrayLike, D: ArrayLike, K: ArrayLike, Y: ArrayLike) -> ObserverMatrices:
     """E, M, N, L of Eq. 3-6 from the design matrices and gains."""
     A = _as_matrix("A", A, (3, 3))

@@ -10,11 +10,13 @@ from rt_pipeline.core.uio_matrices import (
     C_IMAGE,
     check_identities,
     check_rank_conditions,
+    free_directions,
     invariant_zeros,
     is_hurwitz,
     noise_response,
     nominal_A,
     observer_matrices,
+    separation_matrices,
 )
 
 SETS = list_experiments()
@@ -104,3 +106,13 @@ def test_pixel_error_moves_x3_hat_by_e32_over_alpha_f() -> None:
     resp = noise_response(m, (0.0, 0.0, 1.25), cfg.camera_motion.twist(0.0), cfg.camera.K_c)
     assert abs(resp.immediate[2, 1]) == pytest.approx(abs(m.E[2, 1]) / cfg.camera.K_c[1][1])
     assert resp.depth_immediate_m[1] == pytest.approx(abs(m.E[2, 1]) / cfg.camera.K_c[1][1] / 1.25**2)
+
+
+@pytest.mark.parametrize(("D", "U"), [((1.0, 0.0, 0.0), (0.0, 1.0)), ((0.0, 1.0, 0.0), (1.0, 0.0)),
+                                      ((0.0, 0.0, 1.0), None)])
+def test_free_directions_span_the_part_of_y_that_acts(D, U) -> None:
+    got = free_directions(C_IMAGE, np.array(D).reshape(3, 1))
+    _, G = separation_matrices(C_IMAGE, np.array(D).reshape(3, 1))
+    assert np.allclose(got @ got.T, G)  # an orthonormal basis of range(G): Y G = (Y U) U^T
+    if U is not None:
+        assert got[:, 0] == pytest.approx(U)  # signed so that its largest entry is positive
