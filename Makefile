@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	@echo "compiling the robots' per-tick kernels (once, about 25 s; cached beside their modules)"
-	$(BIN)/python -c "from rt_pipeline.config import load_config; from rt_pipeline.launch import prepare_lockstep; prepare_lockstep(load_config('exp2_set1'))"
+	$(BIN)/python -c "from rt_pipeline.experiment.config import load_config; from rt_pipeline.launch.lockstep import prepare_lockstep; prepare_lockstep(load_config('exp2_set1'))"
 	touch $(STAMP)
 
 run: $(STAMP)

@@ -20,11 +20,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def bench_observer_step(repeat: int) -> dict:
-    from rt_pipeline.config import load_config
-    from rt_pipeline.experiment import make_gains, make_observer
+    from rt_pipeline.experiment.config import load_config
+    from rt_pipeline.experiment.estimators import make_estimator
 
     cfg = load_config("exp1_set1")
-    observer = make_observer(cfg, make_gains(cfg, find_max_beta=False).matrices)
+    observer = make_estimator(cfg, "lmi")
     observer.reset(0.0, (0.05, 0.1), 1.0 / 1.4)
     u = cfg.camera_motion.twist(0.0)
     y = (0.05, 0.1)
@@ -45,9 +45,9 @@ def bench_observer_step(repeat: int) -> dict:
 
 
 def bench_design(repeat: int) -> dict:
-    from rt_pipeline.config import load_config
-    from rt_pipeline.core.lmi_design import DesignOptions, design_gains
-    from rt_pipeline.experiment import choose_A
+    from rt_pipeline.core.design.lmi import DesignOptions, design_gains
+    from rt_pipeline.experiment.config import load_config
+    from rt_pipeline.experiment.gains import choose_A
 
     cfg = load_config("exp1_set1")
     A, D = choose_A(cfg), cfg.observer.D

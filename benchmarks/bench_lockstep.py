@@ -13,7 +13,6 @@ compiled PUMA gravity call (1.0 us on a quiet host) so that runs on different da
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import statistics
 import sys
@@ -26,10 +25,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hw_emulators.models.puma560 import DOWNWARD_START_Q, Puma560Dynamics  # noqa: E402
-from rt_pipeline.config import list_experiments, load_config  # noqa: E402
-from rt_pipeline.estimators import EstimatorUnavailableError, make_estimator  # noqa: E402
-from rt_pipeline.experiment import make_gains  # noqa: E402
-from rt_pipeline.launch import prepare_lockstep, run_lockstep  # noqa: E402
+from rt_pipeline.experiment.config import list_experiments, load_config  # noqa: E402
+from rt_pipeline.experiment.estimators import make_estimator  # noqa: E402
+from rt_pipeline.launch.lockstep import prepare_lockstep, run_lockstep  # noqa: E402
 
 GOAL_SPEED = 3.0
 
@@ -44,16 +42,13 @@ def host_probe_us() -> float:
 
 def bench_set(name: str, repeat: int, record: bool, out_dir: Path) -> dict:
     cfg = load_config(name)
-    gains = make_gains(cfg)
-    if cfg.observer.estimator != "uio":
-        with contextlib.suppress(EstimatorUnavailableError):  # the workstation falls back, as in rtp run
-            make_estimator(cfg, cfg.observer.estimator)  # its design, as rtp run does before the clock starts
     prepare_lockstep(cfg)
     times = []
     for k in range(repeat):
         recording = out_dir / f"{name}_{k}.mcap" if record else None
+        estimator = make_estimator(cfg)  # its design is start-up, as in rtp run: before the clock starts
         start = time.perf_counter()
-        run_lockstep(cfg, gains.matrices, seed=0, recording=recording)
+        run_lockstep(cfg, seed=0, recording=recording, estimator=estimator)
         times.append(time.perf_counter() - start)
         if recording is not None:
             recording.unlink(missing_ok=True)

@@ -84,7 +84,7 @@ def station_tick(ticks: int) -> dict:
     from hw_emulators.control.camera_motion import plan_camera_motion
     from hw_emulators.control.puma_station import PumaStation, PumaStationConfig
     from hw_emulators.models.puma560 import tool_pose
-    from rt_pipeline.config import load_config
+    from rt_pipeline.experiment.config import load_config
 
     cfg = load_config("exp1_set1")
     start = tool_pose(DOWNWARD_START_Q, DEFAULT_TOOL)

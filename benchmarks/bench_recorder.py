@@ -26,11 +26,10 @@ sys.path.insert(0, str(ROOT))
 
 from mcap.writer import CompressionType, Writer  # noqa: E402
 
-from rt_pipeline.config import list_experiments, load_config  # noqa: E402
-from rt_pipeline.experiment import make_gains  # noqa: E402
+from rt_pipeline.experiment.config import list_experiments, load_config  # noqa: E402
 from rt_pipeline.io import recorder as recorder_module  # noqa: E402
 from rt_pipeline.io.recorder import FRAME_TOPIC, Recorder  # noqa: E402
-from rt_pipeline.launch import prepare_lockstep, run_lockstep  # noqa: E402
+from rt_pipeline.launch.lockstep import prepare_lockstep, run_lockstep  # noqa: E402
 
 
 class _Capture:
@@ -52,14 +51,14 @@ class _Capture:
 
 
 def run_messages(name: str) -> list[tuple[str, bytes, int]]:
-    import rt_pipeline.launch as launch
+    import rt_pipeline.launch.lockstep as launch
 
     cfg = load_config(name)
     prepare_lockstep(cfg)
     real = launch.RecorderProcess
     launch.RecorderProcess = _Capture
     try:
-        run_lockstep(cfg, make_gains(cfg).matrices, seed=0, recording=Path(tempfile.gettempdir()) / "unused.mcap")
+        run_lockstep(cfg, seed=0, recording=Path(tempfile.gettempdir()) / "unused.mcap")
     finally:
         launch.RecorderProcess = real
     return _Capture.messages

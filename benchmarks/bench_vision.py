@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from hw_emulators.scene.renderer import MarkerPose, SceneRenderer, SensorModel, pose_matrix
-from rt_pipeline.config import list_experiments, load_config
-from rt_pipeline.core.synthetic import DOWNWARD
-from rt_pipeline.core.tracker import MarkerTracker, TrackerConfig, TrackQuality
+from rt_pipeline.core.model.synthetic import DOWNWARD
+from rt_pipeline.core.vision.tracker import MarkerTracker, TrackerConfig, TrackQuality
+from rt_pipeline.experiment.config import list_experiments, load_config
 
 FRAME_RATE_HZ = 30.0
 T0_S = 0.01
@@ -104,7 +104,7 @@ def bench_track(repeat: int) -> dict:
 
 # -- accuracy over the thesis sets ------------------------------------------------------------------------
 def run_set(name: str, sensor: SensorModel, **tracker_options) -> dict:
-    from rt_pipeline.experiment import make_camera, make_point
+    from rt_pipeline.launch.closed_form import make_camera, make_point
 
     cfg = load_config(name)
     camera = make_camera(cfg)
@@ -139,7 +139,7 @@ def run_set(name: str, sensor: SensorModel, **tracker_options) -> dict:
 
 
 def bench_accuracy() -> dict:
-    from rt_pipeline.core.calibration_data import calibrate_from_run
+    from rt_pipeline.core.vision.calibration_data import calibrate_from_run
 
     rows = {}
     variants = {

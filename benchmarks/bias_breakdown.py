@@ -27,13 +27,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rt_pipeline.analysis import analyse, relative_position  # noqa: E402
-from rt_pipeline.config import load_config  # noqa: E402
-from rt_pipeline.estimators import run_on_recording, thesis_kc  # noqa: E402
-from rt_pipeline.experiment import make_gains  # noqa: E402
+from rt_pipeline.experiment.config import load_config  # noqa: E402
 from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording  # noqa: E402
-from rt_pipeline.launch import run_lockstep  # noqa: E402
-from rt_pipeline.reproduce import _with_duration  # noqa: E402
+from rt_pipeline.launch.lockstep import run_lockstep  # noqa: E402
+from rt_pipeline.study.analysis import analyse, relative_position  # noqa: E402
+from rt_pipeline.study.compare import thesis_kc  # noqa: E402
+from rt_pipeline.study.replay import run_on_recording  # noqa: E402
+from rt_pipeline.study.reproduce import with_duration  # noqa: E402
 
 
 def breakdown(position: np.ndarray, truth: np.ndarray, after: np.ndarray) -> dict:
@@ -58,10 +58,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="rtp-bias-") as tmp:
         K, _ = thesis_kc(Path(tmp), args.duration)
-        cfg = _with_duration(load_config(args.set), args.duration)
+        cfg = with_duration(load_config(args.set), args.duration)
         cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, K_c=tuple(map(tuple, K))))
         path = Path(tmp) / "run.mcap"
-        run_lockstep(cfg, make_gains(cfg, find_max_beta=False).matrices, seed=args.seed, recording=path)
+        run_lockstep(cfg, seed=args.seed, recording=path)
         rec = read_recording(path, skip=(FRAME_TOPIC,))
     a = analyse(rec)
     tp = rec.topics

@@ -22,12 +22,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rt_pipeline.analysis import analyse  # noqa: E402
-from rt_pipeline.config import load_config  # noqa: E402
-from rt_pipeline.estimators import EstimatorUnavailableError, run_on_recording, thesis_kc  # noqa: E402
-from rt_pipeline.experiment import make_gains  # noqa: E402
+from rt_pipeline.errors import EstimatorUnavailableError  # noqa: E402
+from rt_pipeline.experiment.config import load_config  # noqa: E402
 from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording  # noqa: E402
-from rt_pipeline.launch import run_lockstep  # noqa: E402
+from rt_pipeline.launch.lockstep import run_lockstep  # noqa: E402
+from rt_pipeline.study.analysis import analyse  # noqa: E402
+from rt_pipeline.study.compare import thesis_kc  # noqa: E402
+from rt_pipeline.study.replay import run_on_recording  # noqa: E402
 
 KINDS = ("lmi", "scheduled", "riccati", "ekf")
 
@@ -65,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     for s in (float(v) for v in args.scales.split(",")):
         cfg = slowed(base, s)
         path = out / f"{args.set}_x{s:g}.mcap"
-        run_lockstep(cfg, make_gains(cfg, find_max_beta=False).matrices, seed=args.seed, recording=path)
+        run_lockstep(cfg, seed=args.seed, recording=path)
         rec = read_recording(path, skip=(FRAME_TOPIC,))
         a0 = analyse(rec)
         cells = []

@@ -53,28 +53,57 @@ class LabOptions:
 START_ROTATION = puma560.tool_pose(np.array(puma560.DOWNWARD_START_Q), puma560.DEFAULT_TOOL)[:3, :3]
 
 
+@dataclass(frozen=True)
+class LabSetup:
+    """The experiment laid out on the lab's table, once, from the resolved config: what every device builds from.
+
+    ``layout``: the camera's start pose, the marker plane, the target's start and world path, the two-link's base
+    (``Layout.build``); ``two_link``: the arm that carries a moving target, its base turned to face the target's
+    start (None when the target is fixed to the table)."""
+
+    scenario: Scenario
+    options: LabOptions
+    layout: Layout
+    two_link: two_link.TwoLinkParameters | None
+
+    @classmethod
+    def from_config(cls, config: Mapping, cache: dict | None = None) -> LabSetup:
+        """The setup of ``config``; with ``cache`` (a dict shared by the devices of one process) it is built once
+        for every device that asks with the same scenario and lab."""
+        scenario = Scenario.from_dict(config)
+        options = LabOptions.from_dict(config.get("lab"))
+        key = ("lab setup", repr(scenario), repr(options))
+        if cache is not None and key in cache:
+            return cache[key]
+        layout = Layout.build(scenario, options.camera_path_centre_m, START_ROTATION, options.two_link_base_offset_m,
+                              options.ramp_time_s)
+        arm = None
+        if scenario.object_kind != "static":
+            base, start = layout.two_link_base, layout.target_start
+            arm = two_link.TwoLinkParameters(base_position_m=base,
+                                             base_yaw_rad=math.atan2(start[1] - base[1], start[0] - base[0]))
+        setup = cls(scenario, options, layout, arm)
+        if cache is not None:
+            cache[key] = setup
+        return setup
+
+
 class EmulatedLab:
     """Both robots of the lab stepped together; t = 0 is the start of the measured run."""
 
-    def __init__(self, config: Mapping, options: LabOptions | None = None,
-                 plan: CameraMotionPlan | None = None) -> None:
-        self.scenario = Scenario.from_dict(config)
-        self.options = options or LabOptions.from_dict(config.get("lab"))
+    def __init__(self, config: Mapping, plan: CameraMotionPlan | None = None) -> None:
+        setup = LabSetup.from_config(config)
+        self.scenario, self.options, self.layout = setup.scenario, setup.options, setup.layout
         o = self.options
-        self.layout = Layout.build(self.scenario, o.camera_path_centre_m, START_ROTATION, o.two_link_base_offset_m,
-                                   o.ramp_time_s)
         self.plan = plan or plan_camera_motion(self.scenario.twist, self.scenario.duration_s,
                                                self.layout.camera_start, puma560.DOWNWARD_START_Q, o.tool_nominal,
                                                dt=o.dt)
         self.puma = PumaStation(PumaStationConfig(dt=o.dt, tool_true=o.tool_true, tool_nominal=o.tool_nominal),
                                 self.plan)
-        self.moving = self.scenario.object_kind != "static"
+        self.moving = setup.two_link is not None
         self.two_link: TwoLinkStation | None = None
-        if self.moving:
-            base = self.layout.two_link_base
-            yaw = math.atan2(self.layout.target_start[1] - base[1], self.layout.target_start[0] - base[0])
-            params = two_link.TwoLinkParameters(base_position_m=base, base_yaw_rad=yaw)
-            self.two_link = TwoLinkStation(TwoLinkStationConfig(dt=o.dt, ramp_time_s=o.ramp_time_s), params,
+        if setup.two_link is not None:
+            self.two_link = TwoLinkStation(TwoLinkStationConfig(dt=o.dt, ramp_time_s=o.ramp_time_s), setup.two_link,
                                            self.layout.target_path)
         self.start_time = min(float(self.plan.t[0]), self.two_link.start_time if self.two_link else 0.0)
         self.end_time = float(self.plan.t[-1])

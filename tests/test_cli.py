@@ -237,6 +237,19 @@ def test_simulate_writes_png(tmp_path):
     assert str(pngs[0]) in proc.stdout
 
 
+def test_simulate_runs_the_estimator_named(tmp_path):
+    rms = {}
+    for name in ("lmi", "riccati", "ekf"):
+        path = tmp_path / f"{name}.json"
+        proc = rtp("simulate", "exp1_set1", "--estimator", name, "--duration", "4", "--json", path)
+        assert proc.returncode == 0, proc.stderr
+        d = json.loads(path.read_text())
+        assert d["estimator"] == name and f"estimator: {name}" in proc.stdout
+        rms[name] = tuple(d["rms_m"].values())
+    assert len(set(rms.values())) == 3  # three estimators, three results on the same measurements
+    assert_usage_error(rtp("simulate", "exp1_set1", "--estimator", "ekf", "--beta", "0.01"), "--beta", "ekf")
+
+
 def test_simulate_bad_config(tmp_path):
     path = tmp_path / "bad.toml"
     path.write_text(RANK_CONFIG.format(base=DEFAULTS.as_posix()).replace('id = "rank_test"', "id = 3"))

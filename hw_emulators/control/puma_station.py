@@ -23,6 +23,7 @@ from hw_emulators.control.camera_motion import CameraMotionPlan
 from hw_emulators.control.pid import PUMA560_PID_GAINS, Puma560JointController, Puma560PIDGains, pid_joint_kernel
 from hw_emulators.control.station import StationBook
 from hw_emulators.models import puma560
+from hw_emulators.models.compiled import kernel
 from hw_emulators.models.encoder import (
     BackwardDifferenceVelocity,
     JointEncoders,
@@ -75,10 +76,9 @@ class PumaStation(StationBook):
         self.lab_pose_quaternion = puma560.camera_position_quaternion(q_m, config.tool_nominal)
         self.true_pose_quaternion = puma560.camera_position_quaternion(self.plant.q, config.tool_true)
         pid = self.controller.pid
-        self._constants = (self.encoders._scale, self.encoders._step, *pid.constants,
-                           config.gains.gravity_feedforward, self.dynamics._model, self.dynamics._g,
-                           *self.plant.constants, puma560._THESIS_CHAIN,
-                           config.tool_nominal._mount, config.tool_true._mount)  # type: ignore[attr-defined]
+        self._constants = (*self.encoders.kernel_constants, *pid.constants, config.gains.gravity_feedforward,
+                           *self.dynamics.kernel_constants, *self.plant.constants, puma560.THESIS_CHAIN,
+                           config.tool_nominal.mount, config.tool_true.mount)
         _station_tick_kernel(self.plant.q, self.plant.qd, self.plant.qdd, q_m, q_m, self.control_velocity.velocity,
                              self.sent_velocity.velocity, 1.0, 1.0, 1000.0, 1000.0, tuple(pid.integral), q_m,
                              (0.0,) * 6, *self._constants)  # loads (or compiles) it before any loop
@@ -137,15 +137,15 @@ class PumaStation(StationBook):
         return rc, pc, v_c, w_c
 
 
-@puma560._kernel
+@kernel
 def _station_tick_kernel(q, qd, qdd, last_control, last_sent, v_control, v_sent, a_control, a_sent, inv_control,
                          inv_sent, integral, q_d, qd_d, scale, step, kp, ki, kd, limit, cap, pid_dt, gravity_ff,
                          model, gravity, plant_model, plant_gravity, inv_width, friction_on, h, substeps, leapfrog,
                          chain, nominal_mount, true_mount):
     """``PumaStation.update`` after the plan and the held periods, from its parts' kernels: encoders
     (``quantize_kernel``), the two velocity estimates (``filtered_difference_kernel``), the PID with gravity
-    feedforward at q_d if on (``_gravity_kernel``, ``pid_joint_kernel``), one plant step (``_plant_step_kernel``)
-    and the two published poses (``_camera_position_quaternion_kernel``). Returns (counts, q_m, qd_m, qd_sent, tau,
+    feedforward at q_d if on (``gravity_kernel``, ``pid_joint_kernel``), one plant step (``plant_step_kernel``)
+    and the two published poses (``camera_position_quaternion_kernel``). Returns (counts, q_m, qd_m, qd_sent, tau,
     integral, errors, held, saturated, (q, qd, qdd), lab pose, true pose)."""
     counts = np.empty(6, np.int64)
     q_m, v_c, v_s = np.empty(6), np.empty(6), np.empty(6)
@@ -155,18 +155,18 @@ def _station_tick_kernel(q, qd, qdd, last_control, last_sent, v_control, v_sent,
         counts[i], q_m[i] = quantize_kernel(q[i], scale[i], step[i])
         v_c[i] = filtered_difference_kernel(v_control[i], q_m[i], last_control[i], a_control, inv_control)
         v_s[i] = filtered_difference_kernel(v_sent[i], q_m[i], last_sent[i], a_sent, inv_sent)
-    ff = puma560._gravity_kernel(model, gravity, q_d) if gravity_ff else (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    ff = puma560.gravity_kernel(model, gravity, q_d) if gravity_ff else (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     for i in range(6):
         errors[i] = q_d[i] - q_m[i]
         tau[i], new_integral[i], held[i], saturated[i] = pid_joint_kernel(
             errors[i], qd_d[i] - v_c[i], ff[i], gravity_ff, integral[i], kp[i], ki[i], kd[i], limit[i], cap[i],
             pid_dt[0])
-    q_m6 = puma560._tuple6(q_m)
-    state = puma560._plant_step_kernel(plant_model, plant_gravity, inv_width, friction_on, q, qd, qdd,
-                                       puma560._tuple6(tau), h, substeps, leapfrog)
-    return ((counts[0], counts[1], counts[2], counts[3], counts[4], counts[5]), q_m6, puma560._tuple6(v_c),
-            puma560._tuple6(v_s), puma560._tuple6(tau), puma560._tuple6(new_integral), puma560._tuple6(errors),
+    q_m6 = puma560.tuple6(q_m)
+    state = puma560.plant_step_kernel(plant_model, plant_gravity, inv_width, friction_on, q, qd, qdd,
+                                       puma560.tuple6(tau), h, substeps, leapfrog)
+    return ((counts[0], counts[1], counts[2], counts[3], counts[4], counts[5]), q_m6, puma560.tuple6(v_c),
+            puma560.tuple6(v_s), puma560.tuple6(tau), puma560.tuple6(new_integral), puma560.tuple6(errors),
             (held[0], held[1], held[2], held[3], held[4], held[5]),
             (saturated[0], saturated[1], saturated[2], saturated[3], saturated[4], saturated[5]), state,
-            puma560._camera_position_quaternion_kernel(q_m6, chain, nominal_mount),
-            puma560._camera_position_quaternion_kernel(state[0], chain, true_mount))
+            puma560.camera_position_quaternion_kernel(q_m6, chain, nominal_mount),
+            puma560.camera_position_quaternion_kernel(state[0], chain, true_mount))

@@ -16,7 +16,7 @@ from hw_emulators.control.station import StationBook
 from hw_emulators.control.target_trajectory import JointTrajectory
 from hw_emulators.models import two_link
 from hw_emulators.models.compiled import kernel
-from hw_emulators.models.two_link import _rk4_kernel, _tip_kernel
+from hw_emulators.models.two_link import rk4_kernel, tip_kernel
 
 
 @dataclass(frozen=True)
@@ -93,7 +93,7 @@ class TwoLinkStation(StationBook):
 def _control_tick_kernel(q_d1, q_d2, qd_d1, qd_d2, q1, q2, w1, w2, has_previous, p1, p2, v1, v2, has_e20, e201,
                          e202, integral1, integral2, encoder, gain, inv_dt, rise, plant_p, h, substeps, arm):
     """The station's tick after the reference, from its parts' kernels: (q_measured, velocity estimate,
-    ``rise_kernel``'s result, ``_rk4_kernel``'s result, the target's position from q_measured and from the new
+    ``rise_kernel``'s result, ``rk4_kernel``'s result, the target's position from q_measured and from the new
     plant state). The first tick (no previous angle) keeps the estimator's velocity, as
     ``DifferenceVelocityEstimator`` does."""
     qm1, qm2 = encoder_kernel(q1, q2, encoder)
@@ -101,5 +101,5 @@ def _control_tick_kernel(q_d1, q_d2, qd_d1, qd_d2, q1, q2, w1, w2, has_previous,
         v1, v2 = difference_kernel(qm1, qm2, p1, p2, v1, v2, gain[0], gain[1], inv_dt)
     out = rise_kernel(q_d1, q_d2, qd_d1, qd_d2, qm1, qm2, v1, v2, has_e20, e201, e202, integral1, integral2, rise,
                       False, 0.0, 0.0)
-    state = _rk4_kernel(plant_p, q1, q2, w1, w2, out[0], out[1], h, substeps)
-    return ((qm1, qm2), (v1, v2), out, state, _tip_kernel(qm1, qm2, arm), _tip_kernel(state[0], state[1], arm))
+    state = rk4_kernel(plant_p, q1, q2, w1, w2, out[0], out[1], h, substeps)
+    return ((qm1, qm2), (v1, v2), out, state, tip_kernel(qm1, qm2, arm), tip_kernel(state[0], state[1], arm))

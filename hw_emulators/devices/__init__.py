@@ -1,1 +1,1 @@
-"""hw_emulators.devices"""
+"""One process per lab device (PUMA, two-link, camera) and the serial sender; each also runs in lockstep."""

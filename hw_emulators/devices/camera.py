@@ -22,13 +22,16 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from hw_emulators.lab import START_ROTATION, LabOptions
+from hw_emulators.devices.common import device_arguments, read_config, run_realtime
+from hw_emulators.devices.transport import DeviceSession
+from hw_emulators.lab import LabSetup
 from hw_emulators.models import two_link
 from hw_emulators.scene.renderer import MarkerPose, SceneModel, SceneRenderer, SensorModel, unit_noise
-from hw_emulators.scene.scenario import Layout, Scenario
+from rt_pipeline.errors import WireError
 from rt_pipeline.rt.stats import Histogram
 from rt_pipeline.wire import keys
-from rt_pipeline.wire.messages import FrameHeader, RobotState, WireError, decode, robot_state_time
+from rt_pipeline.wire.fault_schedule import SCENE_KINDS, parse_fault_schedule
+from rt_pipeline.wire.messages import FrameHeader, RobotState, decode, robot_state_time
 
 FRAME_RATE_HZ = 30.0
 
@@ -141,16 +144,6 @@ class UnitNoise:
                 self._cv.notify_all()
 
 
-def _out_of_view_windows(schedule: str) -> list[tuple[float, float]]:
-    """The "marker_out_of_view start end" entries of the config's faults.schedule (validated by the loader)."""
-    out = []
-    for entry in schedule.split(";"):
-        parts = entry.split()
-        if len(parts) == 3 and parts[0] == "marker_out_of_view":
-            out.append((float(parts[1]), float(parts[2])))
-    return out
-
-
 def sensor_model(cam: Mapping, seed: int = 0) -> SensorModel:
     """The sensor model of the config's camera section."""
     return SensorModel(exposure_s=float(cam["exposure_s"]), full_well_e=float(cam["full_well_e"]),
@@ -166,11 +159,9 @@ class CameraDevice:
     name = "camera"
 
     def __init__(self, config: Mapping, bus, seed: int = 0, period_ns: int = 1_000_000,
-                 sensor: SensorModel | None = None) -> None:
-        scenario = Scenario.from_dict(config)
-        options = LabOptions.from_dict(config.get("lab"))
-        layout = Layout.build(scenario, options.camera_path_centre_m, START_ROTATION,
-                              options.two_link_base_offset_m, options.ramp_time_s)
+                 sensor: SensorModel | None = None, cache: dict | None = None) -> None:
+        setup = LabSetup.from_config(config, cache)
+        scenario, layout = setup.scenario, setup.layout
         cam = config["camera"]
         self.frame_period_ns = round(1e9 / float(cam.get("frame_rate_hz", FRAME_RATE_HZ)))
         self.sensor = sensor or sensor_model(cam, seed)
@@ -184,14 +175,11 @@ class CameraDevice:
         self.duration_ns = round(scenario.duration_s * 1e9)
         self.moving = scenario.object_kind != "static"
         self.static_marker = MarkerPose(layout.target_start)
-        self.arm_params: two_link.TwoLinkParameters | None = None
-        if self.moving:
-            base, start = layout.two_link_base, layout.target_start
-            self.arm_params = two_link.TwoLinkParameters(
-                base_position_m=base, base_yaw_rad=math.atan2(start[1] - base[1], start[0] - base[0]))
-        self._out_of_view = _out_of_view_windows(config.get("faults", {}).get("schedule", ""))
-        self.camera_truth = bus.subscribe_fifo(keys.key("puma", "truth"), 4096)
-        self.target_truth = bus.subscribe_fifo(keys.key("two_link", "truth"), 4096)
+        self.arm_params = setup.two_link
+        schedule = parse_fault_schedule(config.get("faults", {}).get("schedule", ""))
+        self._out_of_view = [(f.start_s, f.end_s) for f in schedule if f.kind in SCENE_KINDS]
+        self.camera_truth = bus.subscribe_fifo(keys.PUMA_TRUTH, 4096)
+        self.target_truth = bus.subscribe_fifo(keys.TWO_LINK_TRUTH, 4096)
         self.frame_pub = bus.publisher(keys.CAMERA_FRAME)
         self._camera = _History()
         self._target = _History()
@@ -295,13 +283,10 @@ class CameraDevice:
 
 def lockstep_component(config: Mapping, bus, serial_link=None, seed: int = 0, cache: dict | None = None
                        ) -> CameraDevice:
-    return CameraDevice(config, bus, seed=seed)
+    return CameraDevice(config, bus, seed=seed, cache=cache)
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hw_emulators.devices.common import device_arguments, read_config, run_realtime
-    from hw_emulators.devices.transport import DeviceSession
-
     args = device_arguments("python -m hw_emulators.devices.camera").parse_args(argv)
     config = read_config(args.config)
     session = DeviceSession(tuple(args.connect))

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Protocol
 
 from rt_pipeline.rt.clock import RealClock
-from rt_pipeline.rt.handshake import CONTROL_KEY, HELD, READY, RUNNING, STOPPING, poll_control, wait_for_start
+from rt_pipeline.rt.handshake import CONTROL_KEY, poll_control, wait_for_start
 from rt_pipeline.rt.periodic import (
     LoopOptions,
     PeriodicLoop,
@@ -36,6 +36,7 @@ from rt_pipeline.rt.periodic import (
 )
 from rt_pipeline.rt.stats import LoopStats
 from rt_pipeline.wire import keys
+from rt_pipeline.wire.messages import ProcessState
 
 
 class DeviceComponent(Protocol):
@@ -91,7 +92,7 @@ def run_realtime(component: DeviceComponent, session, fifo_priority: int | None 
         print(f"{component.name}: {note}", file=sys.stderr)
     start_ns = t0_ns + component.start_time_ns
     while clock.now_ns() < start_ns - 150_000_000:  # until the loop starts, say every 100 ms that we are alive
-        health.put(health_message(LoopStats(), seq, clock.now_ns(), READY).encode())
+        health.put(health_message(LoopStats(), seq, clock.now_ns(), ProcessState.READY).encode())
         seq += 1
         time.sleep(0.1)
     loop = PeriodicLoop(LoopOptions(period_ns=component.period_ns), clock, start_ns=start_ns)
@@ -110,7 +111,8 @@ def run_realtime(component: DeviceComponent, session, fifo_priority: int | None 
         if trim_every and loop.stats.ticks % trim_every == trim_every - 1:
             release_free_memory()
         if loop.stats.ticks % health_every == 0:
-            health.put(health_message(loop.stats, seq, deadline, HELD if peer["held"] else RUNNING).encode())
+            state = ProcessState.HELD if peer["held"] else ProcessState.RUNNING
+            health.put(health_message(loop.stats, seq, deadline, state).encode())
             seq += 1
             stop_now, heard = poll_control(control)
             if stop_now:
@@ -128,7 +130,7 @@ def run_realtime(component: DeviceComponent, session, fifo_priority: int | None 
     loop.run(step, lambda: stop["flag"] or loop.next_deadline_ns > end_ns)
     if not stop["flag"] and hasattr(component, "finish"):
         component.finish()  # what is still due (the camera's backlog when the host was too slow): nothing lost
-    health.put(health_message(loop.stats, seq, clock.now_ns(), STOPPING).encode())
+    health.put(health_message(loop.stats, seq, clock.now_ns(), ProcessState.STOPPING).encode())
     time.sleep(0.05)  # let the last messages leave
     print(device_stats_line(component, loop.stats), file=sys.stderr, flush=True)
     return 0

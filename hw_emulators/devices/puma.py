@@ -15,12 +15,14 @@ from collections.abc import Mapping
 
 from hw_emulators.control.camera_motion import plan_camera_motion
 from hw_emulators.control.puma_station import PumaStation, PumaStationConfig
-from hw_emulators.lab import START_ROTATION, LabOptions
+from hw_emulators.devices.common import device_arguments, read_config, run_realtime
+from hw_emulators.devices.serial_sender import SerialSender
+from hw_emulators.devices.transport import DeviceSession
+from hw_emulators.lab import LabSetup
 from hw_emulators.models import puma560
-from hw_emulators.scene.scenario import Layout, Scenario
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import CameraVelocity, encode_robot_state
-from rt_pipeline.wire.velocity_frame import VelocitySample, encode
+from rt_pipeline.wire.velocity_frame import encode
 
 VELOCITY_RATE_HZ = 30.0
 
@@ -32,7 +34,7 @@ class SerialFrames:
         self.link = link
         self.sent = 0
 
-    def send(self, sample: VelocitySample) -> None:
+    def send(self, sample: CameraVelocity) -> None:
         self.link.write(encode(sample))
         self.sent += 1
 
@@ -43,11 +45,9 @@ class PumaDevice:
     name = "puma"
 
     def __init__(self, config: Mapping, bus, serial, plan_cache: dict | None = None) -> None:
-        scenario = Scenario.from_dict(config)
-        options = LabOptions.from_dict(config.get("lab"))
+        setup = LabSetup.from_config(config, plan_cache)
+        scenario, options, layout = setup.scenario, setup.options, setup.layout
         self.period_ns = round(options.dt * 1e9)
-        layout = Layout.build(scenario, options.camera_path_centre_m, START_ROTATION, options.two_link_base_offset_m,
-                              options.ramp_time_s)
         key = (repr(scenario), repr(options))
         plan = plan_cache.get(key) if plan_cache is not None else None
         if plan is None:
@@ -62,9 +62,9 @@ class PumaDevice:
         self.measured_run_ns = round(scenario.duration_s * 1e9)
         self.serial = serial
         self.state_pub = bus.publisher(keys.PUMA_STATE)
-        self.truth_pub = bus.publisher(keys.key("puma", "truth"))
+        self.truth_pub = bus.publisher(keys.PUMA_TRUTH)
         self.velocity_pub = bus.publisher(keys.PUMA_VELOCITY)
-        self.true_velocity_pub = bus.publisher(keys.key("puma", "true_velocity"))
+        self.true_velocity_pub = bus.publisher(keys.PUMA_TRUE_VELOCITY)
         self._velocity_period_ns = round(1e9 / VELOCITY_RATE_HZ)
         # 30 Hz on the experiment clock: samples at k * period, the first at or after the start
         self._next_velocity_ns = -(-self.start_time_ns // self._velocity_period_ns) * self._velocity_period_ns
@@ -89,7 +89,7 @@ class PumaDevice:
         self.seq += 1
         if t_ns >= self._next_velocity_ns:
             v_c, w_c = station.sent_twist()
-            sample = VelocitySample(self.velocity_seq, stamp, v_c, w_c)
+            sample = CameraVelocity(self.velocity_seq, stamp, v_c, w_c)
             self.serial.send(sample)
             self.velocity_pub.put(CameraVelocity(self.velocity_seq, stamp, v_c, w_c).encode())
             _, _, v_true, w_true = station.true_state()  # ground truth for the velocity error of the run
@@ -109,10 +109,6 @@ def lockstep_component(config: Mapping, bus, serial_link, seed: int = 0, cache: 
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hw_emulators.devices.common import device_arguments, read_config, run_realtime
-    from hw_emulators.devices.serial_sender import SerialSender
-    from hw_emulators.devices.transport import DeviceSession
-
     args = device_arguments("python -m hw_emulators.devices.puma", serial=True).parse_args(argv)
     config = read_config(args.config)
     session = DeviceSession(tuple(args.connect))

@@ -8,6 +8,7 @@ URL`` sends a test pattern (tests and benchmarks).
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import threading
 import time
@@ -15,12 +16,12 @@ from collections.abc import Callable
 
 import serial
 
-from rt_pipeline.wire.velocity_frame import VelocitySample, encode, wire_time_ns
+from rt_pipeline.wire.messages import CameraVelocity
+from rt_pipeline.wire.velocity_frame import encode, wire_time_ns
 
-# faulty://<url>?<faults> (rt_pipeline.io.faulty) on the sending end too: pyserial imports the handler module by
-# name, and only when such a URL is opened, so this package keeps no code dependency on rt_pipeline.io
-if "rt_pipeline.io" not in serial.protocol_handler_packages:
-    serial.protocol_handler_packages.append("rt_pipeline.io")
+#: faulty://<url>?<faults> (rt_pipeline.faults.serial) on the sending end too: pyserial imports the handler module
+#: by this package's name when such a URL is opened, so the emulators keep no code dependency on it
+FAULTY_URL_HANDLERS = "rt_pipeline.faults"
 
 
 class _Queue:
@@ -72,6 +73,8 @@ class SerialSender:
         self._port: serial.SerialBase | None = None
 
     def _open(self) -> serial.SerialBase:
+        if self.url.startswith("faulty://") and FAULTY_URL_HANDLERS not in serial.protocol_handler_packages:
+            serial.protocol_handler_packages.append(FAULTY_URL_HANDLERS)
         try:
             return serial.serial_for_url(self.url, baudrate=self.baudrate, bytesize=8, parity="N", stopbits=1,
                                          timeout=0.05, write_timeout=1.0)
@@ -87,7 +90,7 @@ class SerialSender:
             self._thread.start()
         return self
 
-    def send(self, sample: VelocitySample) -> None:
+    def send(self, sample: CameraVelocity) -> None:
         frame = encode(sample)
         if self.paced:
             self._queue.put(frame)
@@ -152,7 +155,7 @@ def _send_pattern(url: str, rate_hz: float, count: int, baudrate: int, paced: bo
         delay = target - time.monotonic()
         if delay > 0:
             time.sleep(delay)
-        sender.send(VelocitySample(seq, time.monotonic_ns(), (0.01, 0.05, 0.0), (0.0, 0.0, -0.05)))
+        sender.send(CameraVelocity(seq, time.monotonic_ns(), (0.01, 0.05, 0.0), (0.0, 0.0, -0.05)))
     deadline = time.monotonic() + 5.0
     while sender.sent + sender.write_errors < count and time.monotonic() < deadline:
         time.sleep(0.005)
@@ -162,8 +165,6 @@ def _send_pattern(url: str, rate_hz: float, count: int, baudrate: int, paced: bo
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m hw_emulators.devices.serial_sender URL [--rate HZ] [--count N] [--baud B] [--paced]``"""
-    import argparse
-
     parser = argparse.ArgumentParser(prog="python -m hw_emulators.devices.serial_sender",
                                      description="send a test pattern of velocity frames")
     parser.add_argument("url")

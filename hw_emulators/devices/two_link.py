@@ -10,13 +10,12 @@ marker's fixed position.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 
 from hw_emulators.control.two_link_station import TwoLinkStation, TwoLinkStationConfig
-from hw_emulators.lab import START_ROTATION, LabOptions
-from hw_emulators.models import two_link
-from hw_emulators.scene.scenario import Layout, Scenario
+from hw_emulators.devices.common import device_arguments, read_config, run_realtime
+from hw_emulators.devices.transport import DeviceSession
+from hw_emulators.lab import LabSetup
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import encode_robot_state
 
@@ -28,24 +27,19 @@ class TwoLinkDevice:
 
     name = "two_link"
 
-    def __init__(self, config: Mapping, bus) -> None:
-        scenario = Scenario.from_dict(config)
-        options = LabOptions.from_dict(config.get("lab"))
+    def __init__(self, config: Mapping, bus, cache: dict | None = None) -> None:
+        setup = LabSetup.from_config(config, cache)
+        scenario, options = setup.scenario, setup.options
         self.period_ns = round(options.dt * 1e9)
-        self.layout = Layout.build(scenario, options.camera_path_centre_m, START_ROTATION,
-                                   options.two_link_base_offset_m, options.ramp_time_s)
+        self.layout = setup.layout
         self.station: TwoLinkStation | None = None
-        if scenario.object_kind != "static":
-            base = self.layout.two_link_base
-            start = self.layout.target_start
-            params = two_link.TwoLinkParameters(base_position_m=base,
-                                                base_yaw_rad=math.atan2(start[1] - base[1], start[0] - base[0]))
+        if setup.two_link is not None:
             self.station = TwoLinkStation(TwoLinkStationConfig(dt=options.dt, ramp_time_s=options.ramp_time_s),
-                                          params, self.layout.target_path)
+                                          setup.two_link, self.layout.target_path)
         self.start_time_ns = round(-options.ramp_time_s * 1e9)
         self.end_time_ns = round((scenario.duration_s + 1.0) * 1e9)
         self.state_pub = bus.publisher(keys.TWO_LINK_STATE)
-        self.truth_pub = bus.publisher(keys.key("two_link", "truth"))
+        self.truth_pub = bus.publisher(keys.TWO_LINK_TRUTH)
         self.seq = 0
         self.epoch_ns = 0  # the sender's clock at the experiment's t = 0 (set by the runtime)
 
@@ -72,13 +66,10 @@ class TwoLinkDevice:
 
 def lockstep_component(config: Mapping, bus, serial_link=None, seed: int = 0, cache: dict | None = None
                        ) -> TwoLinkDevice:
-    return TwoLinkDevice(config, bus)
+    return TwoLinkDevice(config, bus, cache)
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hw_emulators.devices.common import device_arguments, read_config, run_realtime
-    from hw_emulators.devices.transport import DeviceSession
-
     args = device_arguments("python -m hw_emulators.devices.two_link").parse_args(argv)
     config = read_config(args.config)
     session = DeviceSession(tuple(args.connect))

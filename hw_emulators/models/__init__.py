@@ -1,1 +1,1 @@
-"""hw_emulators.models"""
+"""Pure robot and sensor models: the PUMA 560, the two-link arm, encoders, ground truth."""

@@ -95,6 +95,8 @@ class JointEncoders:
         self._scale = tuple(e._counts_per_joint_rad for e in self.encoders)
         self._step = tuple(e._joint_rad_per_count for e in self.encoders)
         self.resolution_rad = tuple(e.resolution_rad for e in self.encoders)
+        #: (counts per joint radian, joint radians per count) per joint: what ``quantize_kernel`` takes
+        self.kernel_constants = (self._scale, self._step)
         self.counts: tuple[int, ...] = (0,) * len(self.encoders)
         self.reads = 0
 

@@ -325,7 +325,7 @@ def _chain_constants(link_length: Sequence[float], twist_deg: Sequence[float],
     return np.array(out)
 
 
-_THESIS_CHAIN = _chain_constants(THESIS_LINK_LENGTH_M, THESIS_TWIST_DEG, THESIS_JOINT_OFFSET_M)
+THESIS_CHAIN = _chain_constants(THESIS_LINK_LENGTH_M, THESIS_TWIST_DEG, THESIS_JOINT_OFFSET_M)
 
 
 @_kernel
@@ -355,7 +355,7 @@ def _frames_kernel(q, chain):
     return out
 
 
-def _frames_floats(q: Sequence[float], chain: np.ndarray = _THESIS_CHAIN) -> list[Frame]:
+def _frames_floats(q: Sequence[float], chain: np.ndarray = THESIS_CHAIN) -> list[Frame]:
     """World frames F_iT, i = 1..6, as (R row-major 9-tuple, origin) in plain floats (Eqs. 4-1, 4-2)."""
     return [(tuple(row[:9]), tuple(row[9:])) for row in _frames_kernel(_floats(q), chain).tolist()]
 
@@ -451,6 +451,11 @@ class ToolTransform:
         object.__setattr__(self, "_offset", (self.a67_m + o[0], o[1], self.s6_m + o[2]))
         object.__setattr__(self, "_mount", np.array(self._rotation + self._offset))  # the kernels' (12,) form
 
+    @property
+    def mount(self) -> np.ndarray:
+        """The mount as the kernels take it: rotation 6_C R (row-major, 9) then the projection centre (3)."""
+        return self._mount  # type: ignore[attr-defined]
+
     def rotation_floats(self) -> tuple[float, ...]:
         """Rotation 6_C R (row-major 9-tuple)."""
         return self._rotation  # type: ignore[attr-defined]
@@ -484,7 +489,7 @@ def _tool_pose_kernel(f6, mount):
 
 
 def _tool_pose_floats(frame6: Frame, tool: ToolTransform) -> Frame:
-    return _tool_pose_kernel(np.array(frame6[0] + frame6[1]), tool._mount)  # type: ignore[attr-defined]
+    return _tool_pose_kernel(np.array(frame6[0] + frame6[1]), tool.mount)
 
 
 def tool_pose(q: Sequence[float] | np.ndarray, tool: ToolTransform = DEFAULT_TOOL) -> np.ndarray:
@@ -500,7 +505,7 @@ def _camera_pose_kernel(q, chain, mount):
 def camera_pose_floats(q: Sequence[float], tool: ToolTransform = DEFAULT_TOOL) -> Frame:
     """(R_FC row-major, r_cam) only: forward kinematics and the tool, without the Jacobian (about half the cost
     of ``camera_state_floats``), for the per-tick pose streams."""
-    return _camera_pose_kernel(_floats(q), _THESIS_CHAIN, tool._mount)  # type: ignore[attr-defined]
+    return _camera_pose_kernel(_floats(q), THESIS_CHAIN, tool.mount)
 
 
 @_kernel
@@ -522,7 +527,7 @@ def _rotation_quaternion_kernel(r):
 
 
 @_kernel
-def _camera_position_quaternion_kernel(q, chain, mount):
+def camera_position_quaternion_kernel(q, chain, mount):
     rc, pc = _tool_pose_kernel(_frames_kernel(q, chain)[5], mount)
     return pc, _rotation_quaternion_kernel(rc)
 
@@ -530,7 +535,7 @@ def _camera_position_quaternion_kernel(q, chain, mount):
 def camera_position_quaternion(q: Sequence[float], tool: ToolTransform = DEFAULT_TOOL
                                ) -> tuple[Vec3, tuple[float, float, float, float]]:
     """(r_cam, orientation quaternion (w, x, y, z) of R_FC) in one kernel: what the per-tick pose streams carry."""
-    return _camera_position_quaternion_kernel(_floats(q), _THESIS_CHAIN, tool._mount)  # type: ignore[attr-defined]
+    return camera_position_quaternion_kernel(_floats(q), THESIS_CHAIN, tool.mount)
 
 
 @_kernel
@@ -566,7 +571,7 @@ def camera_state_floats(q: Sequence[float], qd: Sequence[float], tool: ToolTrans
     frame); v_c, omega_c are the same expressed in the camera frame (R^T v, R^T omega), what the thesis's PUMA
     workstation sent over serial.
     """
-    return _camera_state_kernel(_floats(q), _floats(qd), _THESIS_CHAIN, tool._mount)  # type: ignore[attr-defined]
+    return _camera_state_kernel(_floats(q), _floats(qd), THESIS_CHAIN, tool.mount)
 
 
 @_kernel
@@ -660,7 +665,7 @@ def joint_rate_for_camera_twist(q: Sequence[float] | np.ndarray, u: Sequence[flo
     and the manipulability |det J|. One compiled kernel (a plan makes some 10 000 of these calls); below
     ``DEFAULT_MIN_MANIPULABILITY`` it is ``inverse_velocity``'s damped least squares."""
     qv, uv = np.asarray(q, dtype=float).reshape(6), np.asarray(u, dtype=float).reshape(6)
-    qd, manip = _joint_rate_kernel(qv, uv, _THESIS_CHAIN, tool._mount,  # type: ignore[attr-defined]
+    qd, manip = _joint_rate_kernel(qv, uv, THESIS_CHAIN, tool.mount,
                                    DEFAULT_MIN_MANIPULABILITY)
     if manip >= DEFAULT_MIN_MANIPULABILITY:
         return qd, manip
@@ -730,6 +735,12 @@ class Puma560Dynamics:
         self._model = np.array([(*links[i], self._motor[i], self._viscous[i], pos[i], neg[i]) for i in range(6)])
         self._model.setflags(write=False)
 
+    @property
+    def kernel_constants(self) -> tuple[np.ndarray, float]:
+        """(model, gravity): what the dynamics kernels take (``gravity_kernel``, ``plant_step_kernel``): one row per
+        link, its 15 constants then motor inertia, viscous and Coulomb terms; g (m/s^2)."""
+        return self._model, self._g
+
     # ---------------------------------------------------------------- plain-float paths (kernels below)
 
     def friction_floats(self, qd: Sequence[float]) -> list[float]:
@@ -739,8 +750,8 @@ class Puma560Dynamics:
         return _friction_kernel(self._model, self._inv_width, _floats(qd))[0].tolist()
 
     def gravity_floats(self, q: Sequence[float]) -> tuple[float, ...]:
-        """g(q): joint torques that hold the arm still against gravity (N m), plain floats (``_gravity_kernel``)."""
-        return _gravity_kernel(self._model, self._g, _floats(q))
+        """g(q): joint torques that hold the arm still against gravity (N m), plain floats (``gravity_kernel``)."""
+        return gravity_kernel(self._model, self._g, _floats(q))
 
     def mass_matrix_floats(self, q: Sequence[float]) -> list[list[float]]:
         c, s = _cos_sin(_floats(q))
@@ -990,7 +1001,7 @@ def _friction_kernel(model, inv_width, qd):
 
 
 @_kernel
-def _gravity_kernel(model, gravity, q):
+def gravity_kernel(model, gravity, q):
     """g(q) as a 6-tuple: Newton-Euler with qd = qdd = 0 (the base's (0, 0, g) rotated into each link frame,
     F = m vd, N = h x vd)."""
     c, s = _cos_sin(q)
@@ -1004,11 +1015,11 @@ def _gravity_kernel(model, gravity, q):
         f = forces[i]
         f[0], f[1], f[2], f[3], f[4], f[5] = m * vx, m * vy, m * vz, hy * vz - hz * vy, hz * vx - hx * vz, \
             hx * vy - hy * vx
-    return _tuple6(_backward_forces(model, c, s, forces))
+    return tuple6(_backward_forces(model, c, s, forces))
 
 
 @_kernel
-def _tuple6(a):
+def tuple6(a):
     return (a[0], a[1], a[2], a[3], a[4], a[5])
 
 
@@ -1036,7 +1047,7 @@ def _forward_dynamics_kernel(model, gravity, inv_width, friction_on, q, qd, tau,
 
 
 @_kernel
-def _plant_step_kernel(model, gravity, inv_width, friction_on, q, qd, qdd, tau, h, substeps, leapfrog):
+def plant_step_kernel(model, gravity, inv_width, friction_on, q, qd, qdd, tau, h, substeps, leapfrog):
     """``substeps`` steps of h with tau held (``Puma560Plant``): the new (q, qd, qdd) as 6-tuples."""
     qa, qda, qdda = np.empty(6), np.empty(6), np.empty(6)
     qm, qdp, known = np.empty(6), np.empty(6), np.empty(6)
@@ -1061,7 +1072,7 @@ def _plant_step_kernel(model, gravity, inv_width, friction_on, q, qd, qdd, tau, 
                 qda[i] = qda[i] + h * acc[i]
                 qa[i] = qa[i] + h * qda[i]
                 qdda[i] = acc[i]
-    return _tuple6(qa), _tuple6(qda), _tuple6(qdda)
+    return tuple6(qa), tuple6(qda), tuple6(qdda)
 
 
 @_kernel
@@ -1146,7 +1157,7 @@ def load_kernels(dynamics: Puma560Dynamics | None = None) -> None:
     d = dynamics or Puma560Dynamics()
     q, zero = tuple(DOWNWARD_START_Q), (0.0,) * 6
     d.gravity_floats(q)
-    _plant_step_kernel(d._model, d._g, d._inv_width, d._friction_on, q, zero, zero, zero, 1e-3, 1, True)
+    plant_step_kernel(d._model, d._g, d._inv_width, d._friction_on, q, zero, zero, zero, 1e-3, 1, True)
     camera_pose_floats(q)
     camera_position_quaternion(q)
     camera_state_floats(q, zero)
@@ -1186,7 +1197,7 @@ class Puma560Plant:
     semi-implicit Euler max 1.7e-3 (over the 0.1 % budget). Cost: one forward dynamics per tick (3.3 us).
 
     Counters: ``ticks``, ``last_step_ns``, ``max_step_ns`` (``time.perf_counter_ns``). ``step`` is one compiled
-    kernel (``_plant_step_kernel``).
+    kernel (``plant_step_kernel``).
     """
 
     def __init__(self, params: Puma560Parameters | None = None, dt: float = 1e-3,
@@ -1219,18 +1230,18 @@ class Puma560Plant:
     def step(self, tau: Sequence[float]) -> None:
         t0 = time.perf_counter_ns()
         d = self.dynamics
-        self.absorb(_plant_step_kernel(d._model, d._g, d._inv_width, d._friction_on, self.q, self.qd, self.qdd,
+        self.absorb(plant_step_kernel(d._model, d._g, d._inv_width, d._friction_on, self.q, self.qd, self.qdd,
                                        _floats(tau), self._h, self.substeps, self.integrator == "leapfrog"), t0)
 
     @property
     def constants(self) -> tuple:
-        """``_plant_step_kernel``'s constants: (model, gravity, inverse friction width, friction on, h,
+        """``plant_step_kernel``'s constants: (model, gravity, inverse friction width, friction on, h,
         substeps, leapfrog)."""
         d = self.dynamics
         return d._model, d._g, d._inv_width, d._friction_on, self._h, self.substeps, self.integrator == "leapfrog"
 
     def absorb(self, state: tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]], start_ns: int) -> None:
-        """Take one tick's ``_plant_step_kernel`` result (q, qd, qdd), computed here or in a fused tick."""
+        """Take one tick's ``plant_step_kernel`` result (q, qd, qdd), computed here or in a fused tick."""
         self.q, self.qd, self.qdd = state
         self.ticks += 1
         self.time_s = self.ticks * self.dt

@@ -184,7 +184,7 @@ def kinetic_energy(q: Vec2, qd: Vec2, params: TwoLinkParameters = DEFAULT_PARAME
 # Kernels on floats with the arm's constants ``arm = (l1, l2, bx, by, bz, base_yaw)`` (``TwoLinkParameters.arm``);
 # the functions below are their public, tuple-level form.
 @kernel
-def _tip_kernel(q1, q2, arm):
+def tip_kernel(q1, q2, arm):
     l1, l2, bx, by, bz, yaw = arm[0], arm[1], arm[2], arm[3], arm[4], arm[5]
     a1 = q1 + yaw
     a12 = a1 + q2
@@ -235,7 +235,7 @@ def _ik_kernel(x, y, arm, down):
 
 def end_effector_position(q: Vec2, params: TwoLinkParameters = DEFAULT_PARAMETERS) -> Vec3:
     """World position (x, y, z) of the tip of link 2 (the target marker), m."""
-    return _tip_kernel(float(q[0]), float(q[1]), params.arm)  # type: ignore[attr-defined]
+    return tip_kernel(float(q[0]), float(q[1]), params.arm)  # type: ignore[attr-defined]
 
 
 def jacobian(q: Vec2, params: TwoLinkParameters = DEFAULT_PARAMETERS) -> Mat2:
@@ -304,7 +304,7 @@ def _acceleration_kernel(p, q2, w1, w2, tau1, tau2):
 
 
 @kernel
-def _rk4_kernel(p, q1, q2, w1, w2, tau1, tau2, h, substeps):
+def rk4_kernel(p, q1, q2, w1, w2, tau1, tau2, h, substeps):
     """``substeps`` classical RK4 steps of h with tau held: (q1, q2, qd1, qd2) after them and the acceleration
     at the start."""
     hh = 0.5 * h
@@ -334,7 +334,7 @@ class TwoLinkPlant:
     ``q``, ``qd`` (tuples, rad and rad/s), ``qdd`` (last acceleration at the start of the tick), ``t`` (s),
     ``ticks``, ``last_step_ns`` (self-timing). Measured: kinetic energy drift without torque or friction
     about 1e-13 relative over 10 s at 1 ms (``tests/hw_emulators/test_two_link.py``); one step, a compiled kernel
-    (``_rk4_kernel``), 2.5 us (``benchmarks/bench_two_link.py``).
+    (``rk4_kernel``), 2.5 us (``benchmarks/bench_two_link.py``).
     """
 
     def __init__(self, params: TwoLinkParameters = DEFAULT_PARAMETERS, dt: float = 1e-3, q0: Vec2 = (0.0, 0.0),
@@ -350,7 +350,7 @@ class TwoLinkPlant:
         # the parameters of the compiled step (floats: one compiled signature)
         self._p = tuple(float(v) for v in (params.p1, params.p2, params.p3, params.fd[0], params.fd[1],
                                            params.fs[0], params.fs[1], params.static_friction_slope))
-        _rk4_kernel(self._p, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self._h, 1)  # load (or compile) it before any loop
+        rk4_kernel(self._p, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self._h, 1)  # load (or compile) it before any loop
         self.reset(q0, qd0)
 
     def reset(self, q0: Vec2 = (0.0, 0.0), qd0: Vec2 = (0.0, 0.0), t0: float = 0.0) -> None:
@@ -366,17 +366,17 @@ class TwoLinkPlant:
         """Advance one tick with the torque ``tau`` (N m) held; returns the new ``q``."""
         start = time.perf_counter_ns()
         (q1, q2), (w1, w2) = self.q, self.qd
-        self.absorb(_rk4_kernel(self._p, q1, q2, w1, w2, float(tau[0]), float(tau[1]), self._h, self.substeps),
+        self.absorb(rk4_kernel(self._p, q1, q2, w1, w2, float(tau[0]), float(tau[1]), self._h, self.substeps),
                     start)
         return self.q
 
     @property
     def constants(self) -> tuple:
-        """``_rk4_kernel``'s constants: (parameters, step h, substeps)."""
+        """``rk4_kernel``'s constants: (parameters, step h, substeps)."""
         return self._p, self._h, self.substeps
 
     def absorb(self, state: tuple[float, ...], start_ns: int) -> None:
-        """Take one tick's ``_rk4_kernel`` result (q1, q2, qd1, qd2, qdd1, qdd2), computed here or in a fused
+        """Take one tick's ``rk4_kernel`` result (q1, q2, qd1, qd2, qdd1, qdd2), computed here or in a fused
         tick, and count it."""
         q1, q2, w1, w2, a1, b1 = state
         self.qdd = (a1, b1)

@@ -1,1 +1,1 @@
-"""hw_emulators.scene"""
+"""Pure scene: where the experiment sits on the table, and the rendering of what the camera sees."""

@@ -1,1 +1,2 @@
-"""Pure maths of the workstation: camera model, perspective dynamics, UIO, LMI design, calibration."""
+"""Pure maths, no I/O, no clock: the perspective model (model), observer gain design (design), the observers
+themselves (observers), marker tracking and camera calibration (vision), error metrics."""

@@ -18,10 +18,12 @@ zenoh's threads.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import ipaddress
 import json
 import re
+import socket
 import sys
 import time
 from dataclasses import dataclass, field
@@ -29,6 +31,9 @@ from pathlib import Path
 
 import zenoh
 
+from rt_pipeline.errors import ConfigError
+from rt_pipeline.rt.clock import RealClock
+from rt_pipeline.wire.messages import RobotState
 from rt_pipeline.wire.qos import session_settings, stream_qos
 
 
@@ -59,8 +64,6 @@ class BusConfig:
         if self.zenoh_config_file is not None:
             object.__setattr__(self, "zenoh_config_file", str(self.zenoh_config_file))
             if not Path(self.zenoh_config_file).is_file():
-                from rt_pipeline.config import ConfigError
-
                 raise ConfigError(self.zenoh_config_file, "", "zenoh config file not found")
 
     def zenoh_config(self) -> zenoh.Config:
@@ -124,8 +127,6 @@ def zenoh_config_warnings(config: zenoh.Config) -> list[str]:
 
 def _load_zenoh_file(path: Path) -> zenoh.Config:
     """A zenoh config file, with problems raised as one-line ``ConfigError``s naming the file (and key)."""
-    from rt_pipeline.config import ConfigError
-
     try:
         config = zenoh.Config.from_file(str(path))
     except Exception as exc:  # zenoh.ZError; the message names the line and what is wrong
@@ -197,8 +198,6 @@ class Bus:
 
 def free_tcp_port() -> int:
     """A currently free loopback TCP port (for a hub endpoint)."""
-    import socket
-
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -206,9 +205,6 @@ def free_tcp_port() -> int:
 
 def _publish_pattern(hub: str, key_expr: str, rate_hz: float, count: int) -> int:
     """Publish ``count`` RobotState messages at ``rate_hz`` on absolute deadlines (tests and benchmarks)."""
-    from rt_pipeline.rt.clock import RealClock
-    from rt_pipeline.wire.messages import RobotState
-
     with Bus(BusConfig(connect=(hub,))) as bus:
         pub = bus.publisher(key_expr)
         if not bus.wait_matched(pub, 10.0):
@@ -226,8 +222,6 @@ def _publish_pattern(hub: str, key_expr: str, rate_hz: float, count: int) -> int
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m rt_pipeline.io.bus publish HUB [--key K] [--rate HZ] [--count N]``"""
-    import argparse
-
     parser = argparse.ArgumentParser(prog="python -m rt_pipeline.io.bus")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("publish", help="publish a test pattern of state messages")

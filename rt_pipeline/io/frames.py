@@ -39,11 +39,11 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from rt_pipeline.errors import FrameSourceError, WireError
+from rt_pipeline.io.bus import Bus, BusConfig
+from rt_pipeline.wire.messages import FrameHeader, decode
+
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".pnm", ".webp")
-
-
-class FrameSourceError(RuntimeError):
-    """A frame source cannot be opened or is misconfigured; the message names the URL."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -305,8 +305,6 @@ class ZenohFrameSource(FrameSource):
         self.bad_messages = 0
 
     def _open(self) -> None:
-        from rt_pipeline.io.bus import Bus, BusConfig
-
         try:
             if self._bus is None:
                 self._bus = Bus(BusConfig(connect=self._connect))
@@ -315,8 +313,6 @@ class ZenohFrameSource(FrameSource):
             raise FrameSourceError(f"{self.url}: cannot subscribe on zenoh: {exc}") from None
 
     def _read(self, timeout_s: float | None) -> FrameRecord | None:
-        from rt_pipeline.wire.messages import FrameHeader, WireError, decode
-
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while True:
             sample = self._sub.try_recv()

@@ -35,10 +35,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import orjson
-from mcap.reader import NonSeekingReader
+from mcap.reader import NonSeekingReader, SeekingReader
+from mcap.records import Metadata
+from mcap.stream_reader import StreamReader
 
+from rt_pipeline.errors import WireError
 from rt_pipeline.io.mcap_writer import McapWriter
-from rt_pipeline.wire.messages import FrameHeader, RobotState, WireError, decode, robot_state_values
+from rt_pipeline.wire.messages import FrameHeader, RobotState, decode, robot_state_values
 
 if TYPE_CHECKING:
     import numpy as np
@@ -402,7 +405,7 @@ class Recording:
 
     def frames(self, topic: str = "rtp/camera/frame") -> Iterator[tuple[dict, np.ndarray]]:
         """(record, grey image) for each recorded frame (sensor_msgs/msg/Image, mono8)."""
-        import numpy as np  # here: the writer process does without it
+        import numpy as np  # here: the writer process, which imports this module, does without numpy
 
         for rec in self.topics.get(topic, []):
             raw = np.frombuffer(rec["data"], np.uint8).reshape(rec["height"], rec["step"])
@@ -451,8 +454,6 @@ def read_recording(path: str | Path, skip: Collection[str] = ()) -> Recording:
 
 def _indexed_metadata(path: Path) -> dict[str, dict[str, Any]]:
     """The metadata of a complete file through its summary's index (a seek, not a second pass over the data)."""
-    from mcap.reader import SeekingReader
-
     try:
         with path.open("rb") as fh:
             return {m.name: dict(m.metadata) for m in SeekingReader(fh).iter_metadata()}
@@ -461,9 +462,6 @@ def _indexed_metadata(path: Path) -> dict[str, dict[str, Any]]:
 
 
 def _metadata_records(fh) -> Iterator[Any]:
-    from mcap.records import Metadata
-    from mcap.stream_reader import StreamReader
-
     for record in StreamReader(fh, skip_magic=False).records:
         if isinstance(record, Metadata):
             yield record

@@ -41,15 +41,19 @@ they are written readable by their owner only.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import os
 import secrets
+import signal
+import threading
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 from rt_pipeline.io.bus import Bus, BusConfig
+from rt_pipeline.wire import keys
 
 SECURITY_DIR = Path(__file__).resolve().parents[2] / "configs" / "security"
 DEFAULT_HUB = "tcp/127.0.0.1:7447"
@@ -63,7 +67,7 @@ class Role:
     subscribes: tuple[str, ...]
 
 
-CONTROL = "rtp/launcher/control"
+CONTROL = keys.LAUNCHER_CONTROL
 ROLES: dict[str, Role] = {
     "puma": Role(("rtp/puma/**",), (CONTROL,)),
     "two_link": Role(("rtp/two_link/**",), (CONTROL,)),
@@ -173,10 +177,6 @@ def role_bus_config(role: str, config_dir: str | Path = SECURITY_DIR, hub: str =
 
 
 def main(argv: list[str] | None = None) -> int:
-    import argparse
-    import signal
-    import threading
-
     parser = argparse.ArgumentParser(prog="python -m rt_pipeline.io.security", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     w = sub.add_parser("write", help="write router.json5, <role>.json5 and credentials.txt into a folder")

@@ -9,15 +9,19 @@
   skipped), hands samples to the consumer through a bounded channel, and survives a port that disappears: it
   reopens with exponential backoff and counts it.
 A real port is a URL: ``/dev/ttyUSB0``, ``socket://host:port``, ``loop://`` (tests, one object for both ends),
-or any of them wrapped in ``faulty://<url>?<faults>`` (``rt_pipeline.io.faulty``; registered on import here).
+or any of them wrapped in ``faulty://<url>?<faults>`` (``rt_pipeline.faults.serial``, loaded by pyserial by name
+when such a URL is opened).
 """
 
 from __future__ import annotations
 
+import argparse
 import collections
 import contextlib
+import json
 import os
 import select
+import signal
 import threading
 import time
 import tty
@@ -27,14 +31,17 @@ from pathlib import Path
 
 import serial
 
-from rt_pipeline.io.faulty import register_url_handler
 from rt_pipeline.wire.velocity_frame import Decoder
 
-register_url_handler()  # faulty://<inner url>?<faults> wherever a port URL is accepted
+#: the package whose ``protocol_faulty`` module pyserial loads, by name, for a ``faulty://`` URL: the link never
+#: imports the fault injector itself
+FAULTY_URL_HANDLERS = "rt_pipeline.faults"
 
 
 def open_port(url: str, baudrate: int = 115200, timeout: float | None = 0.05) -> serial.SerialBase:
     """pyserial's ``serial_for_url`` with 8N1; raises serial.SerialException naming the URL if it cannot."""
+    if url.startswith("faulty://") and FAULTY_URL_HANDLERS not in serial.protocol_handler_packages:
+        serial.protocol_handler_packages.append(FAULTY_URL_HANDLERS)
     try:
         return serial.serial_for_url(url, baudrate=baudrate, bytesize=8, parity="N", stopbits=1, timeout=timeout,
                                      write_timeout=1.0)
@@ -254,8 +261,6 @@ class SerialReader:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m rt_pipeline.io.serial_link pty-pair [--link-a PATH] [--link-b PATH]``"""
-    import argparse
-
     parser = argparse.ArgumentParser(prog="python -m rt_pipeline.io.serial_link")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("pty-pair", help="make a raw pty pair, print its two paths as JSON, relay until killed")
@@ -267,9 +272,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _serve_pty_pair(link_a: str | None, link_b: str | None, fifo: int | None = None) -> int:
-    import json
-    import signal
-
     pair = PtyPair(link_a, link_b, fifo_priority=fifo)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -1,1 +1,1 @@
-"""rt_pipeline.nodes"""
+"""The workstation process: wires its inputs (frames, velocities) to the tracker and the estimator."""

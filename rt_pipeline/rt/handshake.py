@@ -11,10 +11,10 @@ import json
 import time
 from collections.abc import Callable
 
-from rt_pipeline.wire.messages import Health
+from rt_pipeline.wire import keys
+from rt_pipeline.wire.messages import Health, ProcessState
 
-CONTROL_KEY = "rtp/launcher/control"
-STARTING, READY, RUNNING, STOPPING, FAILED, HELD = 0, 1, 2, 3, 4, 5
+CONTROL_KEY = keys.LAUNCHER_CONTROL
 #: the launcher's heartbeat on the control key while a run goes on (10 Hz)
 HEARTBEAT = {"command": "heartbeat"}
 
@@ -32,7 +32,7 @@ def wait_for_start(health_pub, control_sub, should_stop: Callable[[], bool] = la
     """Announce READY until a start command gives t0_ns (returned), or a stop command / should_stop (None)."""
     seq = 0
     while not should_stop():
-        health_pub.put(Health(seq, clock_ns(), READY, 0, 0, 0, 0, 0, 0, 0, 0, 0).encode())
+        health_pub.put(Health(seq=seq, sample_time_ns=clock_ns(), state=ProcessState.READY).encode())
         seq += 1
         deadline = time.monotonic() + 0.1
         while time.monotonic() < deadline:

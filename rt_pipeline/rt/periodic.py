@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 from rt_pipeline.rt.clock import Clock, RealClock
 from rt_pipeline.rt.stats import LoopStats
-from rt_pipeline.wire.messages import Health
+from rt_pipeline.wire.messages import Health, ProcessState
 
 PR_SET_TIMERSLACK = 29
 
@@ -172,14 +172,15 @@ class PeriodicLoop:
         return self.stats
 
 
-def health_message(stats: LoopStats, seq: int, sample_time_ns: int, state: int) -> Health:
-    """The loop's statistics as a ``Health`` message for ``rtp/<device>/health`` (state: see Health)."""
+def health_message(stats: LoopStats, seq: int, sample_time_ns: int, state: ProcessState) -> Health:
+    """The loop's statistics as a ``Health`` message for ``rtp/<device>/health``."""
     s = stats.summary()
 
     def f(key: str) -> float:
         value = s[key]
         return 0.0 if value != value else float(value)  # NaN (no samples yet) -> 0
 
-    return Health(seq, sample_time_ns, state, stats.ticks, stats.missed, stats.overruns,
-                  f("lateness_p50_us"), f("lateness_p99_us"), f("lateness_max_us"),
-                  f("compute_p50_us"), f("compute_p99_us"), f("compute_max_us"))
+    return Health(seq=seq, sample_time_ns=sample_time_ns, state=state, ticks=stats.ticks, missed=stats.missed,
+                  overruns=stats.overruns, lateness_p50_us=f("lateness_p50_us"), lateness_p99_us=f("lateness_p99_us"),
+                  lateness_max_us=f("lateness_max_us"), compute_p50_us=f("compute_p50_us"),
+                  compute_p99_us=f("compute_p99_us"), compute_max_us=f("compute_max_us"))

@@ -1,9 +1,9 @@
-"""zenoh key expressions, ``rtp/<device>/<stream>`` (DESIGN.md section 4). Pure."""
+"""zenoh key expressions, ``rtp/<process>/<stream>``: every key of the bus (docs/WIRE.md). Pure."""
 
 from __future__ import annotations
 
 PREFIX = "rtp"
-DEVICES = ("puma", "two_link", "camera", "workstation", "observer", "truth", "launcher")
+DEVICES = ("puma", "two_link", "camera", "workstation", "observer", "launcher")
 
 
 def key(device: str, stream: str) -> str:
@@ -15,11 +15,16 @@ def key(device: str, stream: str) -> str:
 
 
 PUMA_STATE = key("puma", "state")
+PUMA_TRUTH = key("puma", "truth")
 PUMA_VELOCITY = key("puma", "velocity")
+PUMA_TRUE_VELOCITY = key("puma", "true_velocity")
 TWO_LINK_STATE = key("two_link", "state")
+TWO_LINK_TRUTH = key("two_link", "truth")
 CAMERA_FRAME = key("camera", "frame")
-TRUTH = key("truth", "relative")
 ESTIMATE = key("observer", "estimate")
+WORKSTATION_VELOCITY = key("workstation", "velocity")
+WORKSTATION_STATUS = key("workstation", "status")
+LAUNCHER_CONTROL = key("launcher", "control")
 
 
 def health(device: str) -> str:
@@ -27,3 +32,4 @@ def health(device: str) -> str:
 
 
 ALL_HEALTH = f"{PREFIX}/*/health"
+ALL = f"{PREFIX}/**"

@@ -1,4 +1,4 @@
-"""Message types and their compact binary encodings (DESIGN.md section 4). Pure: no I/O, no clock.
+"""Message types of the bus and their compact binary encodings (docs/WIRE.md). Pure: no I/O, no clock.
 
 Every message starts with the same 14-byte header, little-endian::
 
@@ -13,14 +13,13 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from enum import IntEnum
 from typing import ClassVar
+
+from rt_pipeline.errors import WireError
 
 VERSION = 1
 _HEADER = struct.Struct("<BBIq")
-
-
-class WireError(ValueError):
-    """A byte string that is not a valid message."""
 
 
 Vec3 = tuple[float, float, float]
@@ -78,7 +77,10 @@ def encode_robot_state(seq: int, sample_time_ns: int, q: tuple[float, ...], qd: 
 
 @dataclass(frozen=True, slots=True)
 class CameraVelocity:
-    """The camera twist in the camera frame, as sent over serial (``rtp/puma/velocity``, 30 Hz)."""
+    """The camera twist u = [v_c (m/s), omega (rad/s)], the camera's velocity relative to the world in the camera
+    frame (Eq. 2-3), at ``sample_time_ns`` (the encoder sample it was computed from): what the PUMA's PC sends at
+    30 Hz over the serial link (``velocity_frame``) and on ``rtp/puma/velocity``, and what the workstation
+    re-publishes as received on ``rtp/workstation/velocity``."""
 
     TYPE: ClassVar[int] = 2
     _BODY: ClassVar[struct.Struct] = struct.Struct("<6d")
@@ -94,30 +96,6 @@ class CameraVelocity:
     def _decode(cls, seq: int, t: int, body: bytes) -> CameraVelocity:
         v = _unpack(cls._BODY, body)
         return cls(seq, t, v[:3], v[3:])
-
-
-@dataclass(frozen=True, slots=True)
-class GroundTruth:
-    """Ground truth at 1 kHz (Section 5.1): the target in the camera frame r = R^T (r_obj - r_cam), the true camera
-    twist (camera frame) and the true target velocity in the camera frame (``rtp/truth/relative``)."""
-
-    TYPE: ClassVar[int] = 3
-    _BODY: ClassVar[struct.Struct] = struct.Struct("<12d")
-    seq: int
-    sample_time_ns: int
-    target_in_camera: Vec3
-    v_c: Vec3
-    omega: Vec3
-    target_velocity_in_camera: Vec3
-
-    def encode(self) -> bytes:
-        return _HEADER.pack(self.TYPE, VERSION, self.seq, self.sample_time_ns) + self._BODY.pack(
-            *self.target_in_camera, *self.v_c, *self.omega, *self.target_velocity_in_camera)
-
-    @classmethod
-    def _decode(cls, seq: int, t: int, body: bytes) -> GroundTruth:
-        v = _unpack(cls._BODY, body)
-        return cls(seq, t, v[:3], v[3:6], v[6:9], v[9:12])
 
 
 @dataclass(frozen=True, slots=True)
@@ -190,28 +168,39 @@ class Estimate:
         return cls(seq, t, v[:3], v[3:6], v[6:8], v[8], v[9], v[10], v[11], v[12], v[13])
 
 
-@dataclass(frozen=True, slots=True)
-class Health:
-    """A process's loop health (``rtp/<device>/health``, a few Hz).
+class ProcessState(IntEnum):
+    """A process's state in a real-time run (``Health.state``)."""
 
-    Times in microseconds; lateness is wake-up time minus deadline. ``state``: 0 starting, 1 ready, 2 running,
-    3 stopping, 4 failed.
+    STARTING = 0
+    READY = 1  # built and on the bus, waiting for the launcher's start command
+    RUNNING = 2
+    STOPPING = 3  # its loop has ended
+    FAILED = 4
+    HELD = 5  # a robot that heard no launcher heartbeat: its arm brought to rest and held
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Health:
+    """A process's state and loop health (``rtp/<process>/health``, 10 Hz while it runs).
+
+    ticks, missed, overruns: the periodic loop's counts (0 for a process without one); lateness is wake-up time
+    minus deadline, compute the work of a tick, both in microseconds.
     """
 
     TYPE: ClassVar[int] = 6
     _BODY: ClassVar[struct.Struct] = struct.Struct("<BQQQ6f")
     seq: int
     sample_time_ns: int
-    state: int
-    ticks: int
-    missed: int
-    overruns: int
-    lateness_p50_us: float
-    lateness_p99_us: float
-    lateness_max_us: float
-    compute_p50_us: float
-    compute_p99_us: float
-    compute_max_us: float
+    state: ProcessState
+    ticks: int = 0
+    missed: int = 0
+    overruns: int = 0
+    lateness_p50_us: float = 0.0
+    lateness_p99_us: float = 0.0
+    lateness_max_us: float = 0.0
+    compute_p50_us: float = 0.0
+    compute_p99_us: float = 0.0
+    compute_max_us: float = 0.0
 
     def encode(self) -> bytes:
         return _HEADER.pack(self.TYPE, VERSION, self.seq, self.sample_time_ns) + self._BODY.pack(
@@ -220,11 +209,51 @@ class Health:
 
     @classmethod
     def _decode(cls, seq: int, t: int, body: bytes) -> Health:
-        return cls(seq, t, *_unpack(cls._BODY, body))
+        state, ticks, missed, overruns, *times = _unpack(cls._BODY, body)
+        try:
+            state = ProcessState(state)
+        except ValueError:
+            raise WireError(f"Health with unknown state {state}") from None
+        return cls(seq=seq, sample_time_ns=t, state=state, ticks=ticks, missed=missed, overruns=overruns,
+                   lateness_p50_us=times[0], lateness_p99_us=times[1], lateness_max_us=times[2],
+                   compute_p50_us=times[3], compute_p99_us=times[4], compute_max_us=times[5])
 
 
-MESSAGE_TYPES = {cls.TYPE: cls for cls in (RobotState, CameraVelocity, GroundTruth, FrameHeader, Estimate, Health)}
-Message = RobotState | CameraVelocity | GroundTruth | FrameHeader | Estimate | Health
+@dataclass(frozen=True, slots=True, kw_only=True)
+class WorkstationStatus:
+    """The workstation's books (``rtp/workstation/status``, 10 Hz beside its health): frames received, tracked
+    and lost, estimates published, velocity samples taken in, frames whose velocity source was stale, frames
+    held, restarts of the estimator, and updates the estimator refused."""
+
+    TYPE: ClassVar[int] = 7
+    _BODY: ClassVar[struct.Struct] = struct.Struct("<9I")
+    seq: int
+    sample_time_ns: int
+    frames: int = 0
+    tracked: int = 0
+    lost: int = 0
+    estimates: int = 0
+    velocities: int = 0
+    stale_frames: int = 0
+    held_frames: int = 0
+    restarts: int = 0
+    observer_errors: int = 0
+
+    def encode(self) -> bytes:
+        return _HEADER.pack(self.TYPE, VERSION, self.seq, self.sample_time_ns) + self._BODY.pack(
+            self.frames, self.tracked, self.lost, self.estimates, self.velocities, self.stale_frames,
+            self.held_frames, self.restarts, self.observer_errors)
+
+    @classmethod
+    def _decode(cls, seq: int, t: int, body: bytes) -> WorkstationStatus:
+        v = _unpack(cls._BODY, body)
+        return cls(seq=seq, sample_time_ns=t, frames=v[0], tracked=v[1], lost=v[2], estimates=v[3],
+                   velocities=v[4], stale_frames=v[5], held_frames=v[6], restarts=v[7], observer_errors=v[8])
+
+
+MESSAGE_TYPES = {cls.TYPE: cls for cls in (RobotState, CameraVelocity, FrameHeader, Estimate, Health,
+                                           WorkstationStatus)}
+Message = RobotState | CameraVelocity | FrameHeader | Estimate | Health | WorkstationStatus
 
 
 def _unpack(fmt: str | struct.Struct, body: bytes) -> tuple:

@@ -24,10 +24,10 @@ class StreamQos:
 STREAMS: dict[str, StreamQos] = {
     "velocity": StreamQos("REAL_TIME", "BLOCK", True),
     "state": StreamQos("INTERACTIVE_HIGH", "BLOCK", True),
-    "relative": StreamQos("INTERACTIVE_LOW", "BLOCK", True),
     "estimate": StreamQos("DATA_HIGH", "BLOCK", True),
     "frame": StreamQos("DATA", "DROP", False),
     "health": StreamQos("DATA_LOW", "DROP", False),
+    "status": StreamQos("DATA_LOW", "DROP", False),
     "control": StreamQos("INTERACTIVE_HIGH", "BLOCK", True),
 }
 

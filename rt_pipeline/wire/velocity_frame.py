@@ -19,7 +19,8 @@ from __future__ import annotations
 import math
 import struct
 import zlib
-from dataclasses import dataclass
+
+from rt_pipeline.wire.messages import CameraVelocity
 
 VERSION = 1
 _BODY = struct.Struct("<BIq6d")
@@ -30,16 +31,6 @@ DELIMITER = b"\x00"
 SEQ_MODULUS = 1 << 32
 COUNTER_NAMES = ("frames_ok", "crc_errors", "framing_errors", "sequence_gaps", "duplicates", "reordered",
                  "non_finite", "out_of_range", "bytes_in")
-
-
-@dataclass(frozen=True, slots=True)
-class VelocitySample:
-    """One camera-velocity sample as sent over the serial link."""
-
-    seq: int
-    sample_time_ns: int
-    v_c: tuple[float, float, float]
-    omega: tuple[float, float, float]
 
 
 def cobs_encode(data: bytes) -> bytes:
@@ -86,14 +77,14 @@ def wire_time_ns(n_bytes: int, baudrate: int) -> int:
     return n_bytes * 10 * 1_000_000_000 // baudrate
 
 
-def encode(sample: VelocitySample) -> bytes:
+def encode(sample: CameraVelocity) -> bytes:
     """Encode a sample as one delimited frame."""
     body = _BODY.pack(VERSION, sample.seq % SEQ_MODULUS, sample.sample_time_ns, *sample.v_c, *sample.omega)
     return cobs_encode(body + _CRC.pack(zlib.crc32(body))) + DELIMITER
 
 
 class Decoder:
-    """Streaming decoder: ``feed(bytes) -> [VelocitySample, ...]``; never raises on bad input.
+    """Streaming decoder: ``feed(bytes) -> [CameraVelocity, ...]``; never raises on bad input.
 
     Counters (attributes): frames_ok, crc_errors, framing_errors (bad COBS, wrong length or version, or an
     over-long run without a delimiter), sequence_gaps (number of sequence numbers skipped), duplicates
@@ -127,9 +118,9 @@ class Decoder:
     def buffered(self) -> int:
         return len(self._buffer)
 
-    def feed(self, data: bytes) -> list[VelocitySample]:
+    def feed(self, data: bytes) -> list[CameraVelocity]:
         self.bytes_in += len(data)
-        samples: list[VelocitySample] = []
+        samples: list[CameraVelocity] = []
         start = 0
         while True:
             end = data.find(0, start)
@@ -156,7 +147,7 @@ class Decoder:
             return
         self._buffer += chunk
 
-    def _decode_frame(self, frame: bytes) -> VelocitySample | None:
+    def _decode_frame(self, frame: bytes) -> CameraVelocity | None:
         try:
             payload = cobs_decode(frame)
         except ValueError:
@@ -183,7 +174,7 @@ class Decoder:
         if not self._accept_sequence(seq):
             return None
         self.frames_ok += 1
-        return VelocitySample(seq, t_ns, (vx, vy, vz), (wx, wy, wz))
+        return CameraVelocity(seq, t_ns, (vx, vy, vz), (wx, wy, wz))
 
     def _out_of_range(self, values: tuple[float, ...]) -> bool:
         v_limit, w_limit = self.max_abs, self.max_abs_omega

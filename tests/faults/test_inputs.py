@@ -10,10 +10,9 @@ from functools import cache
 import numpy as np
 import pytest
 
-from rt_pipeline.config import load_config
-from rt_pipeline.experiment import make_gains
-from rt_pipeline.launch import EPOCH_NS, run_lockstep
-from rt_pipeline.nodes.fault_injection import Fault
+from rt_pipeline.experiment.config import load_config
+from rt_pipeline.launch.lockstep import EPOCH_NS, run_lockstep
+from rt_pipeline.wire.fault_schedule import Fault
 from rt_pipeline.wire.messages import Estimate, decode
 
 FRAME_S = 1.0 / 30.0
@@ -28,7 +27,7 @@ def _cfg(on_stale: str = "hold"):
 def _run(faults: tuple, on_stale: str = "hold"):
     cfg = _cfg(on_stale)
     log: list = []
-    result = run_lockstep(cfg, make_gains(cfg, find_max_beta=False).matrices, seed=3, log=log, faults=faults)
+    result = run_lockstep(cfg, seed=3, log=log, faults=faults)
     estimates = [decode(payload) for key, payload in log if key == "rtp/observer/estimate"]
     truth = result.truth.relative(np.array([e.sample_time_ns for e in estimates]))
     for e, p in zip(estimates, truth, strict=True):
@@ -110,7 +109,7 @@ def test_unknown_fault_kinds_and_empty_windows_are_refused():
 
 @pytest.mark.parametrize("schedule", ["gremlins 1 2", "black_frame 2", "frame_drop a b", "resolution 3 1"])
 def test_a_bad_fault_schedule_is_one_line_naming_the_key(tmp_path, schedule):
-    from rt_pipeline.config import ConfigError
+    from rt_pipeline.errors import ConfigError
 
     path = tmp_path / "bad.toml"
     path.write_text(f'base = "{(load_config("exp1_set1").source)}"\n[faults]\nschedule = "{schedule}"\n')

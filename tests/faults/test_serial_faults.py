@@ -3,7 +3,7 @@
 Each test makes its own PtyPair, writes frames through ``faulty://<pty>?...`` (or reads through it), reads them
 with a ``SerialReader`` and reconciles the reader's decoder with the injector's ledger: the samples received are
 exactly ``ledger.passed`` (in order), every counter equals ``ledger.expected_counters()`` and the fault-specific
-relation holds (e.g. crc_errors + framing_errors == bit flips). The ledger's rule is in ``rt_pipeline.io.faulty``.
+relation holds (e.g. crc_errors + framing_errors == bit flips). The ledger's rule is in ``rt_pipeline.faults.serial``.
 """
 
 from __future__ import annotations
@@ -17,16 +17,17 @@ import pytest
 import serial
 
 from hw_emulators.devices.serial_sender import SerialSender
-from rt_pipeline.io import faulty
+from rt_pipeline.faults import serial as faulty
 from rt_pipeline.io.serial_link import PtyPair, SerialReader, open_port
-from rt_pipeline.wire.velocity_frame import MAX_ENCODED_SIZE, Decoder, VelocitySample, encode
+from rt_pipeline.wire.messages import CameraVelocity
+from rt_pipeline.wire.velocity_frame import MAX_ENCODED_SIZE, Decoder, encode
 
 MAX_ABS = 10.0  # m/s and rad/s: the receiver's plausibility limit (range faults write 1e6)
 FRAMES = 300
 
 
-def sample(seq: int) -> VelocitySample:
-    return VelocitySample(seq, 1_000_000 + seq * 33_333_333, (0.01 * math.sin(seq), 0.05, 0.0),
+def sample(seq: int) -> CameraVelocity:
+    return CameraVelocity(seq, 1_000_000 + seq * 33_333_333, (0.01 * math.sin(seq), 0.05, 0.0),
                           (0.0, 0.001 * seq, -0.05))
 
 

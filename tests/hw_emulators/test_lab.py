@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from hw_emulators.lab import EmulatedLab
-from rt_pipeline.config import load_config
-from rt_pipeline.core import synthetic as syn
-from rt_pipeline.experiment import make_camera, make_point
+from rt_pipeline.core.model import synthetic as syn
+from rt_pipeline.experiment.config import load_config
+from rt_pipeline.launch.closed_form import make_camera, make_point
 
 
 @pytest.mark.parametrize("name", ["exp1_set3", "exp2_set1", "exp2_set3"])

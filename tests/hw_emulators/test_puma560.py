@@ -41,7 +41,7 @@ from hw_emulators.models.puma560 import (
     tool_twist,
 )
 
-REFERENCE = Path("/work/shared/reference")
+DATA = Path(__file__).resolve().parents[1] / "data"
 RNG_SEED = 20120901
 
 POSES = {
@@ -131,7 +131,7 @@ def sdh_frames(alpha_deg, a, d, q) -> list[np.ndarray]:
 
 
 def test_mechanism_parameters_are_table_4_1() -> None:
-    data = tomllib.loads((REFERENCE / "thesis_data.toml").read_text())["puma560"]
+    data = tomllib.loads((DATA / "thesis_tables.toml").read_text())["puma560"]
     assert pm.THESIS_LINK_LENGTH_M[1:] == (data["a12"], data["a23"], data["a34"], data["a45"], data["a56"])
     assert pm.THESIS_TWIST_DEG[1:] == (data["alpha12"], data["alpha23"], data["alpha34"], data["alpha45"],
                                        data["alpha56"])
@@ -139,7 +139,7 @@ def test_mechanism_parameters_are_table_4_1() -> None:
 
 
 def test_published_inertial_parameters_are_those_of_the_reference_file() -> None:
-    data = tomllib.loads((REFERENCE / "robot_parameters.toml").read_text())
+    data = tomllib.loads((DATA / "published_robot_parameters.toml").read_text())
     akb, fr = data["puma560_akb"], data["puma560_corke_friction"]
     assert list(pm.AKB_MASS_KG) == akb["mass"]
     assert [list(c) for c in pm.AKB_COM_M] == akb["com"]
@@ -476,8 +476,8 @@ def test_friction_only_dissipates_and_stays_stable() -> None:
 
 KERNELS = ("_frames_kernel", "_tool_pose_kernel", "_camera_pose_kernel", "_camera_state_kernel",
            "_joint_rate_kernel", "_cos_sin", "_rne_kernel", "_force_to_parent", "_backward_forces", "_crba_kernel",
-           "_friction_kernel", "_gravity_kernel", "_tuple6", "_forward_dynamics_kernel", "_plant_step_kernel",
-           "_cholesky_solve6", "_rotation_quaternion_kernel", "_camera_position_quaternion_kernel")
+           "_friction_kernel", "gravity_kernel", "tuple6", "_forward_dynamics_kernel", "plant_step_kernel",
+           "_cholesky_solve6", "_rotation_quaternion_kernel", "camera_position_quaternion_kernel")
 
 
 def test_per_tick_code_is_compiled() -> None:
@@ -487,7 +487,7 @@ def test_per_tick_code_is_compiled() -> None:
     for name in KERNELS:
         kernel = getattr(pm, name)
         assert isinstance(kernel, numba.core.registry.CPUDispatcher), name
-    for name in ("_plant_step_kernel", "_gravity_kernel", "_camera_pose_kernel", "_camera_state_kernel"):
+    for name in ("plant_step_kernel", "gravity_kernel", "_camera_pose_kernel", "_camera_state_kernel"):
         assert getattr(pm, name).signatures, f"{name} was not compiled by load_kernels"
     plant = Puma560Plant()
     plant.step((0.0,) * 6)

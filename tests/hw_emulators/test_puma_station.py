@@ -9,7 +9,7 @@ import pytest
 from hw_emulators.control.camera_motion import camera_path, centred_start, plan_camera_motion, solve_pose
 from hw_emulators.control.puma_station import PumaStation, PumaStationConfig
 from hw_emulators.models import puma560 as pm
-from rt_pipeline.config import list_experiments, load_config
+from rt_pipeline.experiment.config import list_experiments, load_config
 
 START = pm.tool_pose(np.array(pm.DOWNWARD_START_Q), pm.DEFAULT_TOOL)
 

@@ -201,7 +201,7 @@ def test_compiled_references_match_their_python_source(monkeypatch: pytest.Monke
     for module, names in ((tt, ("_sinc", "_line_kernel", "_spiral_kernel", "_rotating_line_kernel", "_path_kernel",
                                 "_time_scaling_kernel", "_cartesian_kernel", "_joint_reference_kernel",
                                 "_ik_kernel", "_jacobian_kernel", "_jacobian_derivative_kernel")),
-                          (tl, ("_ik_kernel", "_jacobian_kernel", "_jacobian_derivative_kernel", "_tip_kernel"))):
+                          (tl, ("_ik_kernel", "_jacobian_kernel", "_jacobian_derivative_kernel", "tip_kernel"))):
         for name in names:
             monkeypatch.setattr(module, name, getattr(module, name).py_func)
     np.testing.assert_allclose(compiled, references(), rtol=1e-12, atol=1e-12)

@@ -243,6 +243,6 @@ def test_compiled_step_matches_its_python_source(monkeypatch: pytest.MonkeyPatch
         return out
 
     compiled = run()
-    for name in ("_acceleration_kernel", "_rk4_kernel"):
+    for name in ("_acceleration_kernel", "rk4_kernel"):
         monkeypatch.setattr(two_link, name, getattr(two_link, name).py_func)
     np.testing.assert_allclose(np.array(compiled), np.array(run()), rtol=1e-12, atol=1e-12)

@@ -11,7 +11,8 @@ import serial
 
 from hw_emulators.devices.serial_sender import SerialSender
 from rt_pipeline.io.serial_link import PtyPair, SerialReader, open_port
-from rt_pipeline.wire.velocity_frame import VelocitySample, encode, wire_time_ns
+from rt_pipeline.wire.messages import CameraVelocity
+from rt_pipeline.wire.velocity_frame import encode, wire_time_ns
 
 pytestmark = pytest.mark.realtime  # wall-clock timing: `make test` runs it alone
 
@@ -25,8 +26,8 @@ def collect(reader: SerialReader, n: int, timeout_s: float) -> list:
     return out
 
 
-def sample(seq: int) -> VelocitySample:
-    return VelocitySample(seq, time.monotonic_ns(), (0.01, 0.05, 0.0), (0.0, 0.0, -0.05))
+def sample(seq: int) -> CameraVelocity:
+    return CameraVelocity(seq, time.monotonic_ns(), (0.01, 0.05, 0.0), (0.0, 0.0, -0.05))
 
 
 def test_two_processes_exchange_300_frames_at_30hz_over_a_pty_pair_with_none_lost() -> None:

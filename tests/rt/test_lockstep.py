@@ -8,8 +8,8 @@ import pytest
 
 from rt_pipeline.rt.clock import SimClock
 from rt_pipeline.rt.lockstep import LockstepRuntime, MemoryBus, MemorySerialLink, _matches
-from rt_pipeline.wire.messages import RobotState, decode
-from rt_pipeline.wire.velocity_frame import Decoder, VelocitySample, encode
+from rt_pipeline.wire.messages import CameraVelocity, RobotState, decode
+from rt_pipeline.wire.velocity_frame import Decoder, encode
 
 
 class Robot:
@@ -26,7 +26,7 @@ class Robot:
         q = tuple(self.rng.gauss(0.0, 1.0) for _ in range(6))
         self.pub.put(RobotState(self.seq, t_ns, q, q, (0.0, 0.0, 0.8), (1.0, 0.0, 0.0, 0.0)).encode())
         if self.seq % 33 == 0:
-            self.link.write(encode(VelocitySample(self.seq // 33, t_ns, q[:3], q[3:])))
+            self.link.write(encode(CameraVelocity(self.seq // 33, t_ns, q[:3], q[3:])))
         self.seq += 1
 
 

@@ -8,15 +8,16 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from rt_pipeline.errors import WireError
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import (
     CameraVelocity,
     Estimate,
     FrameHeader,
-    GroundTruth,
     Health,
+    ProcessState,
     RobotState,
-    WireError,
+    WorkstationStatus,
     decode,
     encode_robot_state,
     peek_header,
@@ -29,6 +30,7 @@ vec3 = st.tuples(f64, f64, f64)
 seq = st.integers(0, 2**32 - 1)
 t_ns = st.integers(-(2**63), 2**63 - 1)
 u64 = st.integers(0, 2**64 - 1)
+u32 = st.integers(0, 2**32 - 1)
 
 
 @st.composite
@@ -42,12 +44,15 @@ def robot_states(draw):
 messages = st.one_of(
     robot_states(),
     st.builds(CameraVelocity, seq, t_ns, vec3, vec3),
-    st.builds(GroundTruth, seq, t_ns, vec3, vec3, vec3, vec3),
     st.builds(FrameHeader, seq, t_ns, st.integers(0, 65535), st.integers(0, 65535), st.integers(0, 2**32 - 1),
               st.integers(0, 255), st.integers(0, 2**32 - 1)),
     st.builds(Estimate, seq, t_ns, vec3, vec3, st.tuples(f64, f64), st.integers(-128, 127), st.integers(0, 65535),
               st.integers(0, 2**32 - 1), t_ns, t_ns, t_ns),
-    st.builds(Health, seq, t_ns, st.integers(0, 255), u64, u64, u64, f32, f32, f32, f32, f32, f32),
+    st.builds(Health, seq=seq, sample_time_ns=t_ns, state=st.sampled_from(ProcessState), ticks=u64, missed=u64,
+              overruns=u64, lateness_p50_us=f32, lateness_p99_us=f32, lateness_max_us=f32, compute_p50_us=f32,
+              compute_p99_us=f32, compute_max_us=f32),
+    st.builds(WorkstationStatus, seq=seq, sample_time_ns=t_ns, frames=u32, tracked=u32, lost=u32, estimates=u32,
+              velocities=u32, stale_frames=u32, held_frames=u32, restarts=u32, observer_errors=u32),
 )
 
 
@@ -108,3 +113,16 @@ def test_robot_state_time_rejects_other_messages_and_wrong_lengths() -> None:
             robot_state_time(bad)
     with pytest.raises(WireError, match="q and qd"):
         encode_robot_state(1, 5, (0.0,) * 2, (0.0,) * 3, (0.0,) * 3, (1.0, 0.0, 0.0, 0.0))
+
+
+def test_health_takes_keywords_and_names_its_state() -> None:
+    h = Health(seq=3, sample_time_ns=7, state=ProcessState.HELD)
+    assert (h.ticks, h.missed, h.lateness_p99_us) == (0, 0, 0.0)
+    back = decode(h.encode())
+    assert back.state is ProcessState.HELD and back == h
+    with pytest.raises(TypeError):
+        Health(3, 7, ProcessState.READY)  # keyword construction only
+    raw = bytearray(h.encode())
+    raw[14] = 9  # no such state
+    with pytest.raises(WireError, match="unknown state 9"):
+        decode(bytes(raw))

@@ -9,18 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rt_pipeline.wire.velocity_frame import (
-    MAX_ENCODED_SIZE,
-    Decoder,
-    VelocitySample,
-    cobs_decode,
-    cobs_encode,
-    encode,
-)
+from rt_pipeline.wire.messages import CameraVelocity
+from rt_pipeline.wire.velocity_frame import MAX_ENCODED_SIZE, Decoder, cobs_decode, cobs_encode, encode
 
 floats = st.floats(allow_nan=False, allow_infinity=False, width=64)
 samples = st.builds(
-    VelocitySample,
+    CameraVelocity,
     seq=st.integers(0, 2**32 - 1),
     sample_time_ns=st.integers(-(2**63), 2**63 - 1),
     v_c=st.tuples(floats, floats, floats),
@@ -28,8 +22,8 @@ samples = st.builds(
 )
 
 
-def sample(seq: int, t: int = 0, v=(0.01, 0.05, 0.0), w=(0.0, 0.0, -0.05)) -> VelocitySample:
-    return VelocitySample(seq, t, v, w)
+def sample(seq: int, t: int = 0, v=(0.01, 0.05, 0.0), w=(0.0, 0.0, -0.05)) -> CameraVelocity:
+    return CameraVelocity(seq, t, v, w)
 
 
 @given(st.binary(max_size=800))
@@ -40,7 +34,7 @@ def test_cobs_round_trip_and_no_zero_inside(data: bytes) -> None:
 
 
 @given(samples)
-def test_frame_round_trip(s: VelocitySample) -> None:
+def test_frame_round_trip(s: CameraVelocity) -> None:
     frame = encode(s)
     assert frame.endswith(b"\x00") and frame.count(0) == 1
     assert len(frame) <= MAX_ENCODED_SIZE
@@ -51,7 +45,7 @@ def test_frame_round_trip(s: VelocitySample) -> None:
 
 @given(st.lists(samples, min_size=1, max_size=20), st.integers(0, 2**32 - 1), st.randoms(use_true_random=False))
 def test_any_chunking_of_the_stream_gives_the_same_samples(items, start, rnd) -> None:
-    items = [VelocitySample((start + i) % 2**32, s.sample_time_ns, s.v_c, s.omega) for i, s in enumerate(items)]
+    items = [CameraVelocity((start + i) % 2**32, s.sample_time_ns, s.v_c, s.omega) for i, s in enumerate(items)]
     stream = b"".join(encode(s) for s in items)
     decoder = Decoder()
     out, i = [], 0

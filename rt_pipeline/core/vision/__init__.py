@@ -1,0 +1,1 @@
+"""Vision: marker tracking (KLT) and least-squares camera calibration (Eq. 2-15)."""

@@ -1,0 +1,575 @@
+"""Experiment configuration: one TOML file per experiment, loaded once into frozen dataclasses.
+
+A file may name a ``base`` file (relative to itself) whose tables it extends; keys in the file win. Every
+key is checked once, here: an unknown key, a wrong shape, a non-finite number or a value out of range raises
+``ConfigError`` naming the file, the dotted key and what is allowed. Nothing downstream re-validates.
+
+Units are SI and named in the keys (``_m``, ``_s``, ``_mps``, ``_radps``, ``_px``, ``_hz``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from dataclasses import MISSING, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rt_pipeline.errors import ConfigError
+from rt_pipeline.wire.fault_schedule import parse_fault_schedule
+from rt_pipeline.wire.profiles import sinusoid_twist
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+DEFAULT_EXPERIMENT = "exp2_set1"
+#: the estimators the workstation can run (``observer.estimator``; built by ``rt_pipeline.experiment.estimators``)
+ESTIMATORS = ("thesis", "lmi", "scheduled", "riccati", "ekf")
+#: keys this loader no longer takes, and what to write instead
+REPLACED_KEYS = {"observer.gains": "the estimator names the gains: observer.estimator = \"lmi\" (designed by "
+                                   "Eq. 3-23) or \"thesis\" (the set's printed K and Y)"}
+
+
+# -- field helpers --------------------------------------------------------------------------------------
+def _f(default: Any = MISSING, *, shape: tuple[int, ...] | None = None, lo: float | None = None,
+       hi: float | None = None, lo_open: bool = False, choices: tuple[str, ...] | None = None,
+       doc: str = "") -> Any:
+    meta = {"shape": shape, "lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices, "doc": doc}
+    if default is MISSING:
+        return field(metadata=meta)
+    if isinstance(default, list | tuple) and not isinstance(default, str):
+        frozen = _freeze(default)
+        return field(default_factory=lambda: frozen, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def _freeze(value: Any) -> Any:
+    if isinstance(value, list | tuple):
+        return tuple(_freeze(v) for v in value)
+    return value
+
+
+Vec2 = tuple[float, float]
+Vec3 = tuple[float, float, float]
+Matrix = tuple[tuple[float, ...], ...]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExperimentInfo:
+    id: str = _f(doc="set name, e.g. exp1_set1")
+    title: str = _f("")
+    thesis_section: str = _f("")
+    object: str = _f("static", choices=("static", "moving"))
+    duration_s: float = _f(9.0, lo=0.0, hi=3600.0, lo_open=True)
+    settle_s: float = _f(3.0, lo=0.0, hi=3600.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ThesisPreset:
+    """Numbers printed in the thesis for this set (Chapter 5)."""
+
+    A: Matrix = _f(shape=(3, 3))
+    K: Matrix = _f(shape=(3, 2))
+    Y: Matrix = _f(shape=(3, 2))
+    rms_m: Vec3 = _f(shape=(3,), lo=0.0)
+    figures: str = _f("")
+    rms_without_Kc_optimization_m: tuple[float, ...] = _f((), shape=(-3,), lo=0.0)
+    rms_with_Kc_optimization_m: tuple[float, ...] = _f((), shape=(-3,), lo=0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class CameraConfig:
+    width_px: int = _f(640, lo=1, hi=100_000)
+    height_px: int = _f(480, lo=1, hi=100_000)
+    frame_rate_hz: float = _f(30.0, lo=0.0, hi=10_000.0, lo_open=True)
+    K_c: Matrix = _f(shape=(3, 3), doc="intrinsics the workstation uses (calibrated)")
+    K_c_true: Matrix = _f(shape=(3, 3), doc="intrinsics the emulated camera renders with (optimised)")
+    source_url: str = _f("zenoh:rtp/camera/frame", doc="where the workstation grabs frames: zenoh:KEY (the "
+                         "emulated camera), opencv:INDEX|FILE|STREAM (a real camera), folder:DIR")
+    pixel_noise_px: float = _f(0.0, lo=0.0, hi=100.0, doc="closed-form runs (rtp simulate) only")
+    # the emulated camera's sensor model (hw_emulators.scene.renderer.SensorModel)
+    exposure_s: float = _f(0.008, lo=0.0, hi=0.033, lo_open=True)
+    illumination_e_per_s: float = _f(0.6e6, lo=0.0, hi=1e9, doc="electrons/s an albedo-1 surface collects")
+    full_well_e: float = _f(20000.0, lo=0.0, hi=1e7, lo_open=True)
+    read_noise_e: float = _f(12.0, lo=0.0, hi=1e4)
+    gain_dn_per_e: float = _f(0.0425, lo=0.0, hi=100.0, lo_open=True)
+    optical_blur_sigma_px: float = _f(1.2, lo=0.0, hi=10.0, doc="lens PSF, Gaussian sigma")
+    sensor_noise: bool = _f(True)
+    motion_blur: bool = _f(True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class CameraMotion:
+    """Camera twist in the camera frame: u(t) = nominal + amplitude * sin(2 pi t / period_s + phase)."""
+
+    linear_mps: Vec3 = _f(shape=(3,), lo=-5.0, hi=5.0)
+    angular_radps: Vec3 = _f(shape=(3,), lo=-5.0, hi=5.0)
+    linear_amplitude_mps: Vec3 = _f((0.0, 0.0, 0.0), shape=(3,), lo=0.0, hi=5.0)
+    angular_amplitude_radps: Vec3 = _f((0.0, 0.0, 0.0), shape=(3,), lo=0.0, hi=5.0)
+    linear_phase_rad: Vec3 = _f((0.0, 0.0, 0.0), shape=(3,), lo=-10.0, hi=10.0)
+    angular_phase_rad: Vec3 = _f((0.0, 0.0, 0.0), shape=(3,), lo=-10.0, hi=10.0)
+    period_s: float = _f(9.0, lo=0.0, hi=3600.0, lo_open=True)
+    figure_linear_range_mps: tuple[float, ...] = _f((), shape=(-2,), lo=-5.0, hi=5.0)
+    figure_angular_range_radps: tuple[float, ...] = _f((), shape=(-2,), lo=-5.0, hi=5.0)
+
+    def twist(self, t: float) -> tuple[float, float, float, float, float, float]:
+        """u(t) = [v_c, omega] (m/s, rad/s) in the camera frame."""
+        return sinusoid_twist(t, self.linear_mps, self.angular_radps, self.linear_amplitude_mps,
+                              self.angular_amplitude_radps, self.linear_phase_rad, self.angular_phase_rad,
+                              self.period_s)
+
+    @property
+    def is_constant(self) -> bool:
+        return not any(self.linear_amplitude_mps) and not any(self.angular_amplitude_radps)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ObjectMotion:
+    """The target's motion in the table plane.
+
+    static; line: back and forth along a fixed world direction; camera_axis: back and forth along the camera's
+    x axis, which turns with the camera (an arc in the world, Section 3.5: d = v_px x3 exactly); circle; spiral
+    (a circle of linearly changing radius, the UUB scenario).
+    """
+
+    kind: str = _f("static", choices=("static", "line", "camera_axis", "circle", "spiral"))
+    direction: Vec2 = _f((1.0, 0.0), shape=(2,), lo=-1.0, hi=1.0,
+                         doc="line: unit direction in the table plane, in the camera's x, y axes at t = 0")
+    amplitude_m: float = _f(0.0, lo=0.0, hi=2.0, doc="line, camera_axis: back-and-forth amplitude")
+    period_s: float = _f(6.0, lo=0.0, hi=3600.0, lo_open=True, doc="line, camera_axis: period")
+    radius_m: float = _f(0.0, lo=0.0, hi=2.0, doc="circle, spiral: radius at t = 0")
+    radius_rate_mps: float = _f(0.0, lo=-1.0, hi=1.0, doc="spiral: d(radius)/dt")
+    angular_rate_radps: float = _f(0.0, lo=-20.0, hi=20.0, doc="circle, spiral: rate of the polar angle")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SceneConfig:
+    camera_height_m: float = _f(0.8, lo=0.05, hi=10.0, doc="camera above the table at t = 0, looking down")
+    target_start_in_camera_m: Vec2 = _f((0.0, 0.0), shape=(2,), lo=-5.0, hi=5.0,
+                                        doc="target's X, Y in the camera frame at t = 0")
+
+
+@dataclass(frozen=True, kw_only=True)
+class LabConfig:
+    """The emulated lab's geometry (world frame F = the PUMA's base frame, Section 4.1); read by the emulators.
+
+    The camera's projection centre is tool_s6_m along joint 6's axis and tool_a67_m along its x axis (Fig. 4-1);
+    the mount error (roll, pitch, yaw and offset of the real camera against that nominal frame) is unknown to
+    the lab, which is why the thesis optimises Kc (Section 2.3)."""
+
+    camera_path_centre_m: Vec3 = _f((0.5, 0.15, 0.2), shape=(3,), lo=-2.0, hi=2.0,
+                                    doc="world point the middle of the camera's path is placed at")
+    two_link_base_offset_m: Vec2 = _f((0.0, 0.45), shape=(2,), lo=-2.0, hi=2.0,
+                                      doc="two-link base from the target's start, camera axes at t = 0")
+    tool_s6_m: float = _f(0.15, lo=0.0, hi=1.0)
+    tool_a67_m: float = _f(0.05, lo=-0.5, hi=0.5)
+    mount_error_rpy_rad: Vec3 = _f((0.0, 0.0, 0.0), shape=(3,), lo=-0.2, hi=0.2)
+    mount_error_offset_m: Vec3 = _f((0.0, 0.0, 0.0), shape=(3,), lo=-0.05, hi=0.05)
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrackerSection:
+    """The workstation's marker tracker (rt_pipeline.core.vision.tracker.TrackerConfig)."""
+
+    refinement: str = _f("corner", choices=("corner", "symmetry"),
+                         doc="corner: cornerSubPix after KLT, as the thesis's OpenCV pipeline; symmetry: a finer fit")
+    window_px: int = _f(21, lo=5, hi=101)
+    pyramid_levels: int = _f(1, lo=0, hi=5)
+    fb_threshold_px: float = _f(1.0, lo=0.0, hi=20.0, lo_open=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RealtimeConfig:
+    """Real-time runs: SCHED_FIFO priority for the robots' 1 kHz loops (0: normal scheduling). Where the OS does
+    not permit it the loops say so in one line and run normally."""
+
+    fifo_priority: int = _f(50, lo=0, hi=99)
+    camera_fifo_priority: int = _f(0, lo=0, hi=99, doc="SCHED_FIFO for the camera loop (0: off; 40 measured worse)")
+    hang_timeout_s: float = _f(0.35, lo=0.05, hi=60.0,
+                               doc="a running process whose health (10 Hz) is older than this is hung (SIGSTOP)")
+    peer_stale_s: float = _f(0.5, lo=0.05, hi=60.0,
+                             doc="a robot that hears no launcher heartbeat (10 Hz) this long stops its arm")
+    on_process_fault: str = _f("stop", choices=("stop", "continue"),
+                               doc="a process died or hung: stop the run (default) or go on without it")
+
+
+@dataclass(frozen=True, kw_only=True)
+class DevicesConfig:
+    """Which program plays each lab device: a Python module run as a process (``python -m MODULE``) that also
+    offers ``lockstep_component(...)``, or "external" for real hardware publishing on the bus itself."""
+
+    puma: str = _f("hw_emulators.devices.puma")
+    two_link: str = _f("hw_emulators.devices.two_link")
+    camera: str = _f("hw_emulators.devices.camera")
+
+
+@dataclass(frozen=True, kw_only=True)
+class LinkConfig:
+    """The serial velocity link. url "pty": a pseudo-terminal pair made by the launcher (both ends real ttys);
+    otherwise the workstation's end, e.g. /dev/ttyUSB0 or socket://host:port."""
+
+    url: str = _f("pty")
+    baudrate: int = _f(115200, lo=300, hi=4_000_000)
+    paced: bool = _f(True, doc="hold each frame for its wire time at the baud rate (a real cable's latency)")
+    max_speed_mps: float = _f(2.0, lo=0.0, hi=100.0, lo_open=True,
+                              doc="a velocity frame with |v_c| beyond this is implausible: counted, not used")
+    max_rate_radps: float = _f(5.0, lo=0.0, hi=100.0, lo_open=True,
+                               doc="the same for |omega|")
+    inject: str = _f("", doc="fault injection on the sending end: a faulty:// query, e.g. 'seed=1&bitflip=0.01'")
+
+
+@dataclass(frozen=True, kw_only=True)
+class BoundsConfig:
+    """Assumptions 2.1 (velocities), 2.2 (image coordinates) and 2.3 (depth)."""
+
+    x1: Vec2 = _f(shape=(2,), lo=-10.0, hi=10.0)
+    x2: Vec2 = _f(shape=(2,), lo=-10.0, hi=10.0)
+    depth_m: Vec2 = _f(shape=(2,), lo=0.0, hi=100.0, lo_open=True)
+    camera_linear_max_mps: Vec3 = _f(shape=(3,), lo=0.0, hi=10.0)
+    camera_angular_max_radps: Vec3 = _f(shape=(3,), lo=0.0, hi=10.0)
+    object_speed_max_mps: float = _f(0.0, lo=0.0, hi=10.0)
+
+    @property
+    def x3(self) -> Vec2:
+        return (1.0 / self.depth_m[1], 1.0 / self.depth_m[0])
+
+
+@dataclass(frozen=True, kw_only=True)
+class ObserverOptions:
+    estimator: str = _f("riccati", choices=ESTIMATORS, doc="what the workstation runs (rt_pipeline.experiment."
+                        "estimators): thesis, the UIO with the set's K and Y; lmi, with K and Y from Eq. 3-23; "
+                        "scheduled; riccati; ekf")
+    a_matrix: str = _f("nominal", choices=("nominal", "thesis"))
+    D: Matrix = _f(shape=(3, 1))
+    beta: float | str = _f(0.02, lo=0.0, hi=1e3, doc="a number, or 'derived' for sqrt(gamma1^2 + ||A||^2)")
+    uub: bool = _f(False)
+    uub_decoupling: str = _f("slower_axis", choices=("slower_axis", "D"),
+                             doc="with uub (the target may move along both image axes): the axis the riccati UIO "
+                                 "decouples and the EKF random-walks; slower_axis: the one the camera moves slower "
+                                 "along, so the depth rides on the faster parallax; D: as D says")
+    decay_rate_per_s: float = _f(0.0, lo=0.0, hi=100.0)
+    lmi_margin: float = _f(1e-6, lo=0.0, hi=1.0, lo_open=True)
+    substep_s: float = _f(1.0 / 300.0, lo=0.0, hi=1.0, lo_open=True)
+    measurement_hold: str = _f("linear", choices=("linear", "zoh"))
+    initial_depth_m: float = _f(1.4, lo=0.0, hi=100.0, lo_open=True)
+    clamp_depth: bool = _f(True, doc="project x3_hat onto bounds.depth_m (Assumption 2.3) after each update")
+    velocity_stale_s: float = _f(0.15, lo=0.0, hi=60.0, lo_open=True,
+                                 doc="no valid velocity frame for this long: the velocity source is stale")
+    on_stale_velocity: str = _f("hold", choices=("hold", "predict"),
+                                doc="hold: freeze the estimate; predict: integrate with the last velocity")
+    max_measurement_gap_s: float = _f(0.25, lo=0.0, hi=60.0, lo_open=True,
+                                      doc="longer without a tracked frame: restart from the held depth estimate")
+    velocity_wait_s: float = _f(0.06, lo=0.0, hi=1.0,
+                                doc="a frame waits at most this long for a velocity sample at or after its "
+                                    "exposure time (to interpolate, not hold); 0: never waits")
+
+
+@dataclass(frozen=True, kw_only=True)
+class FaultsConfig:
+    """Faults injected on a schedule (``rt_pipeline.wire.fault_schedule``; ``rtp soak`` writes one). Each entry
+    is "kind start_s end_s" in experiment time, entries separated by ";"; kinds: velocity_dropout, frame_drop,
+    black_frame, resolution, marker_out_of_view."""
+
+    schedule: str = _f("", doc='e.g. "black_frame 4.0 4.3; velocity_dropout 6 6.5"')
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExperimentConfig:
+    source: str
+    experiment: ExperimentInfo
+    camera: CameraConfig
+    camera_motion: CameraMotion
+    object_motion: ObjectMotion
+    scene: SceneConfig
+    bounds: BoundsConfig
+    observer: ObserverOptions
+    lab: LabConfig
+    tracker: TrackerSection
+    devices: DevicesConfig
+    link: LinkConfig
+    realtime: RealtimeConfig
+    faults: FaultsConfig = dataclasses.field(default_factory=FaultsConfig)
+    thesis: ThesisPreset | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Every section as plain data (what the launcher hands the device processes)."""
+        return dataclasses.asdict(self)
+
+    def array(self, value: Any) -> np.ndarray:
+        return np.array(value, dtype=float)
+
+
+SECTIONS: dict[str, type] = {
+    "experiment": ExperimentInfo,
+    "thesis": ThesisPreset,
+    "camera": CameraConfig,
+    "camera_motion": CameraMotion,
+    "object_motion": ObjectMotion,
+    "scene": SceneConfig,
+    "bounds": BoundsConfig,
+    "observer": ObserverOptions,
+    "lab": LabConfig,
+    "tracker": TrackerSection,
+    "devices": DevicesConfig,
+    "link": LinkConfig,
+    "realtime": RealtimeConfig,
+    "faults": FaultsConfig,
+}
+OPTIONAL_SECTIONS = {"thesis"}
+
+
+# -- conversion -----------------------------------------------------------------------------------------
+def _shape_text(shape: tuple[int, ...]) -> str:
+    return " x ".join(str(abs(s)) for s in shape)
+
+
+def _number(file: str, key: str, value: Any, meta: dict, integer: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(file, key, f"expected a number, got {type(value).__name__} {value!r}")
+    if integer and not isinstance(value, int):
+        raise ConfigError(file, key, f"expected an integer, got {value!r}")
+    try:
+        finite = math.isfinite(value)
+    except OverflowError:  # an integer too large for a float (TOML integers are unbounded in tomllib)
+        raise ConfigError(file, key, "integer too large") from None
+    if not finite:
+        raise ConfigError(file, key, f"must be finite, got {value!r}")
+    lo, hi = meta.get("lo"), meta.get("hi")
+    too_low = lo is not None and (value <= lo if meta.get("lo_open") else value < lo)
+    if too_low or (hi is not None and value > hi):
+        left = "(" if meta.get("lo_open") else "["
+        raise ConfigError(file, key, f"{value!r} is out of range (allowed: {left}{lo}, {hi}])")
+    return int(value) if integer else float(value)
+
+
+def _array(file: str, key: str, value: Any, meta: dict) -> tuple:
+    shape = meta["shape"]
+    optional = shape[0] < 0
+    if optional and value in ((), []):
+        return ()
+    if not isinstance(value, list):
+        raise ConfigError(file, key, f"expected an array of shape {_shape_text(shape)}, got {value!r}")
+    a = np.array(value, dtype=object)
+    want = tuple(abs(s) for s in shape)
+    if a.shape != want:
+        raise ConfigError(file, key, f"wrong shape {a.shape}, allowed: {_shape_text(shape)}")
+    for idx in np.ndindex(a.shape):
+        _number(file, f"{key}{list(idx)}", a[idx], meta)
+    return _freeze(np.array(value, dtype=float).tolist())
+
+
+def _convert(file: str, key: str, value: Any, annotation: Any, meta: dict) -> Any:
+    if meta.get("shape") is not None:
+        return _array(file, key, value, meta)
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(file, key, f"expected true or false, got {value!r}")
+        return value
+    if annotation is int:
+        return _number(file, key, value, meta, integer=True)
+    if annotation is float:
+        return _number(file, key, value, meta)
+    if annotation is str:
+        if not isinstance(value, str):
+            raise ConfigError(file, key, f"expected a string, got {value!r}")
+        choices = meta.get("choices")
+        if choices and value not in choices:
+            raise ConfigError(file, key, f"{value!r} is not allowed (allowed: {', '.join(choices)})")
+        return value
+    origin = typing.get_origin(annotation)
+    if origin in (typing.Union, types.UnionType):  # float | str: beta = 0.02 or "derived"
+        if isinstance(value, str):
+            if value != "derived":
+                raise ConfigError(file, key, f"{value!r} is not allowed (allowed: a number or 'derived')")
+            return value
+        return _number(file, key, value, meta)
+    raise TypeError(f"no converter for {annotation}")  # a bug in this module, not in the file
+
+
+def _build(file: str, section: str, cls: type, table: Any) -> Any:
+    if not isinstance(table, dict):
+        raise ConfigError(file, section, f"expected a table [{section}], got {table!r}")
+    hints = typing.get_type_hints(cls)
+    known = {f.name: f for f in fields(cls)}
+    for key in table:
+        if f"{section}.{key}" in REPLACED_KEYS:
+            raise ConfigError(file, f"{section}.{key}", f"no longer a key: {REPLACED_KEYS[f'{section}.{key}']}")
+        if key not in known:
+            raise ConfigError(file, f"{section}.{key}", f"unknown key (allowed: {', '.join(known)})")
+    kwargs = {}
+    for name, f in known.items():
+        dotted = f"{section}.{name}"
+        if name in table:
+            kwargs[name] = _convert(file, dotted, table[name], hints[name], dict(f.metadata))
+        elif f.default is MISSING and f.default_factory is MISSING:
+            raise ConfigError(file, dotted, "missing required key")
+    return cls(**kwargs)
+
+
+def _read_toml(path: Path, origin: str) -> dict:
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(origin, "", f"file not found: {path}") from None
+    except IsADirectoryError:
+        raise ConfigError(origin, "", f"is a directory, not a TOML file: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(path, "", f"not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(path, "", "not valid TOML: the file is not UTF-8 text") from None
+
+
+def _merged_tables(path: Path, depth: int = 0) -> tuple[dict, dict[str, str]]:
+    """Tables of the file over those of its base chain, and which file each section key came from."""
+    if depth > 8:
+        raise ConfigError(path, "base", "more than 8 nested base files (is there a cycle?)")
+    data = _read_toml(path, str(path))
+    origin: dict[str, str] = {}
+    merged: dict = {}
+    base = data.pop("base", None)
+    if base is not None:
+        if not isinstance(base, str):
+            raise ConfigError(path, "base", f"expected a file name, got {base!r}")
+        try:
+            base_path = (path.parent / base).resolve()
+            found = base_path.is_file()
+        except (OSError, ValueError) as exc:
+            raise ConfigError(path, "base", f"not a usable file name: {exc}") from None
+        if not found:
+            raise ConfigError(path, "base", f"base file not found: {base_path}")
+        merged, origin = _merged_tables(base_path, depth + 1)
+    for section, table in data.items():
+        if section not in SECTIONS:
+            raise ConfigError(path, section, f"unknown section (allowed: base, {', '.join(SECTIONS)})")
+        if not isinstance(table, dict):
+            raise ConfigError(path, section, f"expected a table [{section}], got {table!r}")
+        merged.setdefault(section, {}).update(table)
+        for key in table:
+            origin[f"{section}.{key}"] = str(path)
+    return merged, origin
+
+
+def resolve_config_path(name_or_path: str | Path | None) -> Path:
+    """A path as given, or a bare set name (``exp1_set1``) looked up in the project's configs/ folder."""
+    if name_or_path is None:
+        return CONFIG_DIR / f"{DEFAULT_EXPERIMENT}.toml"
+    p = Path(name_or_path)
+    if p.suffix != ".toml" and not p.exists() and (CONFIG_DIR / f"{p.name}.toml").is_file():
+        return CONFIG_DIR / f"{p.name}.toml"
+    return p
+
+
+def config_from_dict(data: dict, source: str) -> ExperimentConfig:
+    """Validate resolved config data (``ExperimentConfig.to_dict()``, e.g. from a recording) like a file."""
+    tables = {k: dict(v) for k, v in data.items() if k in SECTIONS and v is not None}
+    return _build_config(source, tables, {})
+
+
+def load_config(name_or_path: str | Path | None = None) -> ExperimentConfig:
+    """Load and validate an experiment config (see the module docstring)."""
+    path = resolve_config_path(name_or_path)
+    tables, origin = _merged_tables(path)
+    return _build_config(str(path), tables, origin)
+
+
+def _build_config(path: str, tables: dict, origin: dict[str, str]) -> ExperimentConfig:
+
+    def build(section: str) -> Any:
+        cls = SECTIONS[section]
+        table = {k: list(v) if isinstance(v, tuple) else v for k, v in tables.get(section, {}).items()}
+        table = {k: _listify(v) for k, v in table.items()}
+        # report a problem against the file that set the key
+        try:
+            return _build(str(path), section, cls, table)
+        except ConfigError as err:
+            src = origin.get(err.key, origin.get(err.key.split("[")[0], str(path)))
+            raise ConfigError(src, err.key, err.message) from None
+
+    built = {s: build(s) for s in SECTIONS if s not in OPTIONAL_SECTIONS}
+    thesis = build("thesis") if "thesis" in tables else None
+    cfg = ExperimentConfig(source=str(path), thesis=thesis, **built)
+    _cross_check(cfg, origin)
+    return cfg
+
+
+def _listify(value: Any) -> Any:
+    return [_listify(v) for v in value] if isinstance(value, list | tuple) else value
+
+
+def _cross_check(cfg: ExperimentConfig, origin: dict[str, str]) -> None:
+    def fail(key: str, message: str) -> None:
+        raise ConfigError(origin.get(key, cfg.source), key, message)
+
+    try:
+        parse_fault_schedule(cfg.faults.schedule)
+    except ValueError as exc:
+        fail("faults.schedule", str(exc))
+    b = cfg.bounds
+    for key, (lo, hi) in (("bounds.x1", b.x1), ("bounds.x2", b.x2), ("bounds.depth_m", b.depth_m)):
+        if not lo < hi:
+            fail(key, f"lower bound {lo} must be below upper bound {hi}")
+    D = np.array(cfg.observer.D)
+    if not np.any(D):
+        fail("observer.D", "D must be non-zero (full column rank)")
+    if cfg.observer.estimator == "thesis" and cfg.thesis is None:
+        fail("observer.estimator", "'thesis' needs a [thesis] section with A, K and Y")
+    if cfg.observer.a_matrix == "thesis" and cfg.thesis is None:
+        fail("observer.a_matrix", "'thesis' needs a [thesis] section with A, K and Y")
+    if not b.depth_m[0] <= cfg.observer.initial_depth_m <= b.depth_m[1]:
+        fail("observer.initial_depth_m",
+             f"{cfg.observer.initial_depth_m} is outside bounds.depth_m {list(b.depth_m)} (Assumption 2.3)")
+    cm = cfg.camera_motion
+    peak_lin = np.abs(cm.linear_mps) + np.array(cm.linear_amplitude_mps)
+    peak_ang = np.abs(cm.angular_radps) + np.array(cm.angular_amplitude_radps)
+    if np.any(peak_lin > np.array(b.camera_linear_max_mps) + 1e-12):
+        fail("camera_motion.linear_mps",
+             f"peak |v_c| {peak_lin.round(4).tolist()} exceeds bounds.camera_linear_max_mps "
+             f"{list(b.camera_linear_max_mps)} (Assumption 2.1)")
+    if np.any(peak_ang > np.array(b.camera_angular_max_radps) + 1e-12):
+        fail("camera_motion.angular_radps",
+             f"peak |omega| {peak_ang.round(4).tolist()} exceeds bounds.camera_angular_max_radps "
+             f"{list(b.camera_angular_max_radps)} (Assumption 2.1)")
+    for key, rng, nominal, amp in (
+        ("camera_motion.figure_linear_range_mps", cm.figure_linear_range_mps, cm.linear_mps, cm.linear_amplitude_mps),
+        ("camera_motion.figure_angular_range_radps", cm.figure_angular_range_radps, cm.angular_radps,
+         cm.angular_amplitude_radps),
+    ):
+        if rng:
+            lo, hi = rng
+            if not lo < hi:
+                fail(key, f"lower end {lo} must be below upper end {hi}")
+            low = np.array(nominal) - np.array(amp)
+            high = np.array(nominal) + np.array(amp)
+            if np.any(low < lo - 1e-12) or np.any(high > hi + 1e-12):
+                fail(key, f"the profile spans [{low.min():.4g}, {high.max():.4g}], outside the thesis figure's "
+                          f"axis range [{lo}, {hi}]")
+    om = cfg.object_motion
+    if cfg.experiment.object == "static" and om.kind != "static":
+        fail("object_motion.kind", f"experiment.object is 'static' but the object moves ({om.kind!r})")
+    if om.kind == "line" and not math.isclose(math.hypot(*om.direction), 1.0, rel_tol=1e-6):
+        fail("object_motion.direction", f"must be a unit vector, got {list(om.direction)}")
+    speed = object_peak_speed(om, cfg.experiment.duration_s)
+    if speed > b.object_speed_max_mps + 1e-12:
+        fail("object_motion.kind", f"peak object speed {speed:.4g} m/s exceeds bounds.object_speed_max_mps "
+                                   f"{b.object_speed_max_mps} (Assumption 2.1)")
+    if om.kind == "spiral" and om.radius_m + om.radius_rate_mps * cfg.experiment.duration_s < 0:
+        fail("object_motion.radius_rate_mps", "the spiral's radius becomes negative before the end of the run")
+
+
+def object_peak_speed(om: ObjectMotion, duration_s: float) -> float:
+    """Largest speed of the object motion over [0, duration_s] (m/s)."""
+    if om.kind == "static":
+        return 0.0
+    if om.kind in ("line", "camera_axis"):
+        return 2.0 * math.pi * om.amplitude_m / om.period_s
+    radius = max(om.radius_m, om.radius_m + om.radius_rate_mps * duration_s)
+    return math.hypot(om.radius_rate_mps, radius * om.angular_rate_radps)
+
+
+def list_experiments() -> list[str]:
+    """Names of the experiment configs shipped in configs/ (the thesis's seven sets)."""
+    return sorted(p.stem for p in CONFIG_DIR.glob("exp*_set*.toml"))

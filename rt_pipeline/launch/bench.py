@@ -1,0 +1,495 @@
+"""``rtp bench``: the real-time pipeline's latency per stage, each beside a bare baseline measured in the same run.
+
+One run of the full pipeline (four processes, the serial pseudo-terminal, the zenoh hub, the recorder) and, at
+the same time and under the same load, side measurements:
+
+* a side publisher process sends, interleaved at 100 Hz (velocity and frame every third tick), the pipeline's
+  message types through our ``Bus`` path (per-stream QoS, encoded messages, FIFO subscriber read by a thread, as
+  the workstation reads) and the same payload sizes through a bare zenoh put / callback subscriber;
+* a bare pseudo-terminal: a writer process on a raw pty, a blocking ``os.read`` here (the serial baseline);
+* a second serial link in the pacing the pipeline does not use (paced at the configured baud or unpaced), a
+  pty relay as the launcher runs it, a sender process and a ``SerialReader``;
+* probes on the pipeline's own streams (``rtp/puma/velocity``, ``rtp/*/state``): sample time -> arrival here.
+
+Stages inside the pipeline come from the processes themselves: the frames' timestamps (exposure, received,
+track done, estimate published, all recorded in the estimates), the workstation's serial receive times and
+compute times, and each device's loop statistics (wake-up lateness and compute, printed when its loop ends).
+Every time is CLOCK_MONOTONIC of this one machine, so differences across processes need no alignment; with a
+device on another machine its clock would have to be aligned first (e.g. PTP, or NTP's offset), and the result
+says which clock each figure uses. All latencies are in microseconds: {n, p50, p90, p99, p999, max}.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+import subprocess
+import sys
+import threading
+import time
+import tty
+from collections.abc import Sequence
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+import zenoh
+from rich.console import Console
+from rich.table import Table
+
+from rt_pipeline.errors import DesignError, WireError
+from rt_pipeline.experiment.config import ExperimentConfig
+from rt_pipeline.io.bus import Bus, BusConfig
+from rt_pipeline.io.recorder import read_recording
+from rt_pipeline.io.serial_link import PtyPair, SerialReader
+from rt_pipeline.launch.realtime import run_realtime
+from rt_pipeline.wire.messages import CameraVelocity, FrameHeader, RobotState, peek_header
+from rt_pipeline.wire.qos import session_settings
+from rt_pipeline.wire.velocity_frame import PAYLOAD_SIZE, wire_time_ns
+
+ENCODED_FRAME_BYTES = PAYLOAD_SIZE + 2  # COBS overhead byte + delimiter: 67
+SIDE_RATE_HZ = 100.0
+
+#: goals of the issue (us); checked against the figures in ``goals`` of the result
+GOALS = {
+    "end_to_end_p50": 3000.0, "end_to_end_p99": 10000.0, "serial_unpaced_p99": 1000.0,
+    "serial_paced_over_wire_p50": 500.0, "zenoh_ratio_p50": 1.5, "loop_lateness_p99": 100.0,
+    "loop_missed_per_1000": 1.0,
+}
+
+
+def percentiles(values_us: Sequence[float] | np.ndarray) -> dict[str, float]:
+    """{n, p50, p90, p99, p999, max} of raw samples (exact percentiles)."""
+    a = np.asarray(values_us, dtype=float)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return {"n": 0, "p50": float("nan"), "p90": float("nan"), "p99": float("nan"), "p999": float("nan"),
+                "max": float("nan")}
+    p = np.percentile(a, [50, 90, 99, 99.9])
+    return {"n": int(a.size), "p50": float(p[0]), "p90": float(p[1]), "p99": float(p[2]), "p999": float(p[3]),
+            "max": float(a.max())}
+
+
+# -- side measurements ---------------------------------------------------------------------------------------
+def _stamp_sink(sink: list, head: int):
+    """A zenoh callback that only hands (arrival time, first ``head`` bytes) on: no work in zenoh's thread."""
+
+    def on_sample(sample) -> None:
+        sink.append((time.monotonic_ns(), sample.payload.to_bytes()[:head]))
+
+    return on_sample
+
+
+class _ZenohSide:
+    """Receivers for the side publisher: ours (FIFO + reader thread) and bare (callback) per payload kind."""
+
+    KINDS = ("velocity", "state", "frame")
+
+    def __init__(self, bus) -> None:
+
+        self._peek = peek_header
+        self.ours: dict[str, list[float]] = {k: [] for k in self.KINDS}
+        self.bare: dict[str, list[tuple[int, bytes]]] = {k: [] for k in self.KINDS}
+        self._threads = []
+        self._subs = []
+        for kind in self.KINDS:
+            sub = bus.subscribe_fifo(f"bench/ours/{kind}", 4096)
+            t = threading.Thread(target=self._drain, args=(sub, self.ours[kind]), daemon=True,
+                                 name=f"bench-ours-{kind}")
+            t.start()
+            self._threads.append(t)
+            sink = self.bare[kind]
+            # the callback only hands the arrival time and the 8-byte stamp on (no work in zenoh's thread)
+            self._subs.append(bus.session.declare_subscriber(f"bench/bare/{kind}", _stamp_sink(sink, 8)))
+
+    def _drain(self, sub, sink: list[float]) -> None:
+        while True:
+            try:
+                sample = sub.recv()
+            except Exception:  # the subscriber was closed
+                return
+            now = time.monotonic_ns()
+            sink.append((now - self._peek(sample.payload.to_bytes())[2]) / 1e3)
+
+    def bare_us(self, kind: str) -> list[float]:
+        return [(t - int.from_bytes(stamp, "little")) / 1e3 for t, stamp in self.bare[kind]]
+
+    def close(self) -> None:
+        for s in self._subs:
+            with contextlib.suppress(Exception):
+                s.undeclare()
+
+
+SIDE_PUBLISHER = "rt_pipeline.launch.bench"
+
+
+def side_publisher(hub: str, duration_s: float, rate_hz: float = SIDE_RATE_HZ) -> int:
+    """The side publisher process: interleaves ours and bare puts of each payload kind for ``duration_s``."""
+    bus = Bus(BusConfig(connect=(hub,)))
+    conf = zenoh.Config()
+    for key, value in session_settings(connect=(hub,)):
+        conf.insert_json5(key, value)
+    bare = zenoh.open(conf)
+    try:
+        ours = {k: bus.publisher(f"bench/ours/{k}") for k in _ZenohSide.KINDS}
+        raw = {k: bare.declare_publisher(f"bench/bare/{k}") for k in _ZenohSide.KINDS}
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and not all(p.matching_status.matching for p in (*ours.values(),
+                                                                                            *raw.values())):
+            time.sleep(0.01)
+        pixels = bytes(640 * 480)
+        sizes = {"velocity": len(CameraVelocity(0, 0, (0.0,) * 3, (0.0,) * 3).encode()),
+                 "state": len(RobotState(0, 0, (0.0,) * 6, (0.0,) * 6, (0.0,) * 3, (1.0, 0.0, 0.0, 0.0)).encode()),
+                 "frame": FrameHeader.SIZE + len(pixels)}
+        fillers = {k: bytes(n - 8) for k, n in sizes.items()}
+        period = 1.0 / rate_hz
+        t0 = time.monotonic()
+        k = 0
+        while time.monotonic() - t0 < duration_s:
+            k += 1
+            delay = t0 + k * period - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            kinds = _ZenohSide.KINDS if k % 3 == 0 else ("state",)
+            for kind in kinds:
+                now = time.monotonic_ns()
+                if kind == "velocity":
+                    ours[kind].put(CameraVelocity(k, now, (0.01, 0.0, 0.0), (0.0, 0.0, 0.07)).encode())
+                elif kind == "state":
+                    ours[kind].put(RobotState(k, now, (0.1,) * 6, (0.0,) * 6, (0.0, 0.0, 0.8),
+                                              (1.0, 0.0, 0.0, 0.0)).encode())
+                else:
+                    ours[kind].put(FrameHeader(k, now, 640, 480, 640, FrameHeader.GREY8, 8_000_000).encode()
+                                   + pixels)
+                raw[kind].put(time.monotonic_ns().to_bytes(8, "little") + fillers[kind])
+        time.sleep(0.3)
+        return 0
+    finally:
+        bare.close()
+        bus.close()
+
+
+_BARE_PTY_WRITER = r"""
+import os, sys, time
+fd = os.open(sys.argv[1], os.O_RDWR | os.O_NOCTTY)
+period, end = 1.0 / float(sys.argv[2]), time.monotonic() + float(sys.argv[3])
+t0, k = time.monotonic(), 0
+while time.monotonic() < end:
+    k += 1
+    delay = t0 + k * period - time.monotonic()
+    if delay > 0:
+        time.sleep(delay)
+    os.write(fd, time.monotonic_ns().to_bytes(8, "little") + bytes(int(sys.argv[4]) - 8))
+"""
+
+
+def _finish(proc: subprocess.Popen, timeout_s: float) -> None:
+    """Let a side process end on its own within ``timeout_s``, else kill it (by its PID) and reap it."""
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        proc.wait(timeout=timeout_s)
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
+class _BarePty:
+    """The serial baseline: a writer process on a raw pty's slave, a blocking read of the master here."""
+
+    def __init__(self, duration_s: float, rate_hz: float = 30.0, size: int = ENCODED_FRAME_BYTES) -> None:
+
+        self.size = size
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        self.samples: list[float] = []
+        self._thread = threading.Thread(target=self._read, daemon=True, name="bench-bare-pty")
+        self._thread.start()
+        self.proc = subprocess.Popen([sys.executable, "-c", _BARE_PTY_WRITER, os.ttyname(self.slave),
+                                      str(rate_hz), str(duration_s), str(size)])
+
+    def _read(self) -> None:
+        buf = b""
+        while True:
+            try:
+                chunk = os.read(self.master, 4096)
+            except OSError:
+                return
+            if not chunk:
+                return
+            now = time.monotonic_ns()
+            buf += chunk
+            while len(buf) >= self.size:
+                self.samples.append((now - int.from_bytes(buf[:8], "little")) / 1e3)
+                buf = buf[self.size:]
+
+    def close(self) -> None:
+        _finish(self.proc, 10.0)
+        os.close(self.slave)
+        os.close(self.master)
+
+
+class _SideSerial:
+    """A second velocity link (pty relay + sender process + ``SerialReader``) in the other pacing."""
+
+    def __init__(self, run_dir: Path, duration_s: float, paced: bool, baudrate: int, rate_hz: float = 30.0) -> None:
+
+        self.paced = paced
+        self.pty = PtyPair(run_dir / "side_serial_a", run_dir / "side_serial_b")
+        self.reader = SerialReader(self.pty.url_b, baudrate=baudrate).start()
+        count = max(1, int(duration_s * rate_hz))
+        cmd = [sys.executable, "-m", "hw_emulators.devices.serial_sender", self.pty.url_a, "--rate", str(rate_hz),
+               "--count", str(count), "--baud", str(baudrate)] + (["--paced"] if paced else [])
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
+        self.samples: list[float] = []
+
+    def close(self) -> None:
+        _finish(self.proc, 10.0)
+        time.sleep(0.1)
+        self.samples = [(recv - s.sample_time_ns) / 1e3 for s, recv in self.reader.channel.drain()]
+        self.reader.stop()
+        self.pty.close()
+
+
+class _Probes:
+    """Arrival times of the pipeline's own streams here, against each message's sample time."""
+
+    KEYS: ClassVar[dict[str, str]] = {"velocity_age": "rtp/puma/velocity", "puma_state_age": "rtp/puma/state",
+            "two_link_state_age": "rtp/two_link/state"}
+
+    def __init__(self, bus) -> None:
+        self.raw: dict[str, list[tuple[int, bytes]]] = {k: [] for k in self.KEYS}
+        self._subs = []
+        for name, key in self.KEYS.items():
+            sink = self.raw[name]
+            self._subs.append(bus.session.declare_subscriber(key, _stamp_sink(sink, 14)))
+
+    def ages_us(self, name: str) -> list[float]:
+
+        out = []
+        for t, head in self.raw[name]:
+            with contextlib.suppress(WireError):
+                out.append((t - peek_header(head)[2]) / 1e3)
+        return out
+
+    def close(self) -> None:
+        for s in self._subs:
+            with contextlib.suppress(Exception):
+                s.undeclare()
+
+
+# -- the run ------------------------------------------------------------------------------------------------
+@dataclasses.dataclass
+class BenchResult:
+    report: dict
+    samples: dict[str, list[float]]  # raw samples of the stages that have them (for the figure)
+
+
+def _micro_timings(cfg: ExperimentConfig, repeat: int = 5) -> dict[str, list[float]]:
+    """Compute times measured here, while the pipeline runs: the LMI design (Eq. 3-23) of the run's config (none
+    when that design is infeasible)."""
+    from rt_pipeline.experiment.gains import make_gains  # lazy: the side publisher imports this module, no solver
+
+    design = []
+    try:
+        for _ in range(repeat):
+            start = time.perf_counter_ns()
+            make_gains(cfg, "design", find_max_beta=False)
+            design.append((time.perf_counter_ns() - start) / 1e3)
+    except DesignError:
+        return {}
+    return {"lmi_design": design}
+
+
+def run_bench(cfg: ExperimentConfig, out_dir: Path, seed: int = 0, status: bool = True) -> BenchResult:
+    """Run the real-time pipeline with every side measurement beside it; returns the report and raw samples."""
+    duration = cfg.experiment.duration_s
+    side_s = duration + 4.0  # the robots' pre-rolls start before t = 0
+    recording = out_dir / f"{cfg.experiment.id}_bench_seed{seed}.mcap"
+    run_dir = recording.with_suffix("")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    sides: dict = {}
+
+    def attach(bus, hub: str) -> None:
+        sides["zenoh"] = _ZenohSide(bus)
+        sides["probes"] = _Probes(bus)
+        sides["publisher"] = subprocess.Popen([sys.executable, "-m", SIDE_PUBLISHER, "side-publisher", hub,
+                                               str(side_s + 3.0)])
+        sides["pty"] = _BarePty(side_s + 3.0)
+        sides["serial"] = _SideSerial(run_dir, side_s + 3.0, paced=not cfg.link.paced, baudrate=cfg.link.baudrate)
+
+    micro: dict[str, list[float]] = {}
+    timer = threading.Timer(4.0, lambda: micro.update(_micro_timings(cfg)))
+    try:
+        timer.start()
+        result = run_realtime(cfg, seed=seed, recording=recording, status=status, on_bus=attach)
+    finally:
+        timer.cancel()
+        if "publisher" in sides:
+            _finish(sides["publisher"], 15.0)
+        for name in ("pty", "serial", "zenoh", "probes"):
+            if name in sides:
+                sides[name].close()
+    return _assemble(cfg, read_recording(recording), result, sides, micro, recording)
+
+
+def _assemble(cfg, rec, result: dict, sides: dict, micro: dict, recording: Path) -> BenchResult:
+    samples: dict[str, list[float]] = {}
+    est = [e for e in rec.topics.get("rtp/observer/estimate", []) if e.get("published_ns")]
+    half_exposure = cfg.camera.exposure_s * 1e9 / 2.0
+    if est:
+        def stage(fn) -> list[float]:
+            return [fn(e) / 1e3 for e in est]
+
+        samples["end_to_end"] = stage(lambda e: e["published_ns"] - e["sample_time_ns"] - half_exposure)
+        samples["end_to_end_from_mid_exposure"] = stage(lambda e: e["published_ns"] - e["sample_time_ns"])
+        samples["frame"] = stage(lambda e: e["received_ns"] - e["sample_time_ns"] - half_exposure)
+        samples["track"] = stage(lambda e: e["tracked_ns"] - e["received_ns"])
+        samples["publish"] = stage(lambda e: e["published_ns"] - e["tracked_ns"])
+    procs = result.get("process_stats", {})
+    ws = procs.get("workstation", {})
+    pipeline_serial = "serial_velocity_paced" if cfg.link.paced else "serial_velocity"
+    side_serial = "serial_velocity" if cfg.link.paced else "serial_velocity_paced"
+    samples[pipeline_serial] = list(ws.get("serial_us", []))
+    samples[side_serial] = sides["serial"].samples
+    samples["track_compute"] = list(ws.get("track_us", []))
+    samples["observer_step"] = list(ws.get("observer_us", []))
+    zen = sides["zenoh"]
+    for kind in zen.KINDS:
+        samples[f"zenoh_{kind}"] = zen.ours[kind]
+    for name in _Probes.KEYS:
+        samples[name] = sides["probes"].ages_us(name)
+    samples.update(micro)
+    stages = {name: percentiles(v) for name, v in samples.items()}
+    loops = {}
+    for name, st in procs.items():
+        if "lateness_us" not in st:
+            continue
+        stages[f"loop_lateness_{name}"] = st["lateness_us"]
+        stages[f"loop_compute_{name}"] = st["compute_us"]
+        total = st["ticks"] + st["missed"]
+        loops[name] = {"period_us": st["period_us"], "ticks": st["ticks"], "missed": st["missed"],
+                       "overruns": st["overruns"], "missed_per_1000": 1000.0 * st["missed"] / max(1, total),
+                       "lateness_p99_us": st["lateness_us"]["p99"]}
+        if "render_us" in st:
+            stages["render"] = st["render_us"]
+    baselines = {f"zenoh_{kind}": percentiles(zen.bare_us(kind)) for kind in zen.KINDS}
+    baselines["pty"] = percentiles(sides["pty"].samples)
+    wire_us = wire_time_ns(ENCODED_FRAME_BYTES, cfg.link.baudrate) / 1e3
+    ratios = {f"zenoh_{k}": _ratio(stages[f"zenoh_{k}"], baselines[f"zenoh_{k}"]) for k in zen.KINDS}
+    ratios["serial_velocity"] = _ratio(stages["serial_velocity"], baselines["pty"])
+    report = {
+        "experiment": cfg.experiment.id, "duration_s": cfg.experiment.duration_s, "recording": str(recording),
+        "clock": "CLOCK_MONOTONIC of this machine for every process (no alignment needed)",
+        "cpus": os.cpu_count(), "stages": stages, "baselines": baselines, "ratios": ratios, "loops": loops,
+        "serial": {"pipeline_link": "paced" if cfg.link.paced else "unpaced", "baud": cfg.link.baudrate,
+                   "wire_time_us": wire_us,
+                   "paced_p50_minus_wire_us": stages["serial_velocity_paced"]["p50"] - wire_us},
+        "counters": result.get("counters", {}),
+    }
+    report["goals"] = _goals(report)
+    return BenchResult(report, samples)
+
+
+def _ratio(ours: dict, base: dict) -> float:
+    return ours["p50"] / base["p50"] if base.get("n") and base["p50"] > 0 else float("nan")
+
+
+def _goals(r: dict) -> dict:
+    s, ratios, loops = r["stages"], r["ratios"], r["loops"]
+    g = GOALS
+    out = {
+        "end_to_end_p50_under_3ms": (s["end_to_end"]["p50"], g["end_to_end_p50"]),
+        "end_to_end_p99_under_10ms": (s["end_to_end"]["p99"], g["end_to_end_p99"]),
+        "serial_unpaced_p99_under_1ms": (s["serial_velocity"]["p99"], g["serial_unpaced_p99"]),
+        "serial_paced_within_0.5ms_of_wire_time": (r["serial"]["paced_p50_minus_wire_us"],
+                                                   g["serial_paced_over_wire_p50"]),
+        "zenoh_velocity_p50_within_1.5x_bare": (ratios["zenoh_velocity"], g["zenoh_ratio_p50"]),
+        "zenoh_state_p50_within_1.5x_bare": (ratios["zenoh_state"], g["zenoh_ratio_p50"]),
+    }
+    for name in ("puma", "two_link"):
+        if name in loops:
+            out[f"loop_lateness_{name}_p99_under_100us"] = (loops[name]["lateness_p99_us"], g["loop_lateness_p99"])
+            out[f"loop_missed_{name}_under_1_per_1000"] = (loops[name]["missed_per_1000"], g["loop_missed_per_1000"])
+    return {k: {"measured": v, "goal": goal, "met": bool(v < goal)} for k, (v, goal) in out.items()}
+
+
+# -- output -------------------------------------------------------------------------------------------------
+def print_table(report: dict, console=None) -> None:
+    console = console or Console(width=max(132, Console().width))
+    table = Table(title=f"rtp bench {report['experiment']}: latency and compute (us)")
+    for col in ("stage", "n", "p50", "p90", "p99", "p99.9", "max", "baseline p50", "ratio"):
+        table.add_column(col, justify="left" if col == "stage" else "right", no_wrap=True)
+    for name, st in report["stages"].items():
+        base = report["baselines"].get(name) or (report["baselines"]["pty"] if name == "serial_velocity" else None)
+        ratio = report["ratios"].get(name)
+        table.add_row(name, str(st["n"]), *(_fmt(st[k]) for k in ("p50", "p90", "p99", "p999", "max")),
+                      _fmt(base["p50"]) if base else "", f"{ratio:.2f}" if ratio is not None else "")
+    console.print(table)
+    goals = Table(title="goals")
+    for col in ("goal", "measured", "target", "met"):
+        goals.add_column(col, no_wrap=True)
+    for name, g in report["goals"].items():
+        goals.add_row(name, _fmt(g["measured"]), _fmt(g["goal"]), "yes" if g["met"] else "[bold red]no[/]")
+    console.print(goals)
+
+
+def _fmt(v: float) -> str:
+    if v != v:
+        return "nan"
+    return f"{v:.0f}" if abs(v) >= 100 else f"{v:.2f}"
+
+
+def plot(result: BenchResult, path: Path) -> Path:
+    """Latency distributions: an empirical CDF per stage with raw samples, and p50 / p99 / max of all stages
+    beside their baselines (log scale)."""
+    import matplotlib  # lazy: a second to import, for the figure only
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # after the backend is chosen
+
+    r = result.report
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(15, 7), gridspec_kw={"width_ratios": [1, 1.2]})
+    for name in ("end_to_end", "frame", "track", "serial_velocity", "serial_velocity_paced", "zenoh_velocity",
+                 "zenoh_state", "zenoh_frame", "observer_step"):
+        v = np.sort(np.asarray(result.samples.get(name, []), dtype=float))
+        if v.size:
+            ax1.plot(v, np.arange(1, v.size + 1) / v.size, label=f"{name} (n={v.size})")
+    ax1.set_xscale("log")
+    ax1.set_xlabel("latency (us)")
+    ax1.set_ylabel("fraction of samples")
+    ax1.set_title("empirical CDFs")
+    ax1.grid(True, which="both", alpha=0.3)
+    ax1.legend(fontsize=8)
+    rows = [(n, s) for n, s in r["stages"].items() if s["n"]] + \
+        [(f"baseline {n}", s) for n, s in r["baselines"].items() if s["n"]]
+    y = np.arange(len(rows))
+    for i, (name, s) in enumerate(rows):
+        colour = "grey" if name.startswith("baseline") else "C0"
+        ax2.plot([s["p50"], s["p99"]], [i, i], color=colour, lw=5, solid_capstyle="butt")
+        ax2.plot(s["max"], i, "|", color="C3", ms=10)
+    ax2.set_yticks(y, [n for n, _ in rows], fontsize=8)
+    ax2.set_xscale("log")
+    ax2.set_xlabel("us (bar: p50 to p99, red tick: max)")
+    ax2.set_title(f"{r['experiment']}, {r['duration_s']:g} s, {r['cpus']} CPUs")
+    ax2.grid(True, which="both", axis="x", alpha=0.3)
+    ax2.invert_yaxis()
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m rt_pipeline.launch.bench side-publisher HUB SECONDS``: the side publisher process of
+    ``rtp bench``."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) == 3 and args[0] == "side-publisher":
+        return side_publisher(args[1], float(args[2]))
+    print(main.__doc__, file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,325 @@
+"""The real-time runtime: one OS process per lab computer, started, supervised and stopped by the launcher.
+
+``run_realtime`` makes the serial link's pseudo-terminal pair and the bus's hub, starts each device named in the
+config (``launch.devices``) and the workstation as processes (``python -m MODULE``), waits until each reports
+READY on its health key, starts them on a common t0 of CLOCK_MONOTONIC, records every stream, watches every
+process (a death or a hang is caught within ``realtime.hang_timeout_s``), and ends them all on completion, on
+Ctrl-C or on a fault.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from rich.console import Console
+from rich.live import Live
+
+from rt_pipeline.errors import LaunchError
+from rt_pipeline.experiment.config import ExperimentConfig
+from rt_pipeline.faults.workstation import MODULE as FAULTY_WORKSTATION
+from rt_pipeline.io.bus import Bus, BusConfig, free_tcp_port
+from rt_pipeline.io.recorder import RecorderProcess
+from rt_pipeline.io.serial_link import PtyPair
+from rt_pipeline.launch.devices import DEVICE_ORDER
+from rt_pipeline.nodes.workstation import MODULE as WORKSTATION
+from rt_pipeline.wire import keys
+from rt_pipeline.wire.messages import Health, ProcessState, decode
+
+#: a process silent this many hang timeouts while not stopped (runnable, sleeping) counts as hung as well
+SILENT_FACTOR = 6
+
+
+def _process_state(pid: int) -> str:
+    """The kernel's one-letter state of a process (R, S, D, T, t, Z, ...), '' when unknown (not Linux)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return ""
+    return stat.rpartition(")")[2].split()[0] if ")" in stat else ""
+
+
+class _FaultWatch:
+    """Which processes died (exit status) or hung (no health for ``hang_timeout_s`` once running).
+
+    Health comes at 10 Hz from every process once the run has started; one that stops sending it is reported
+    once: at once if the kernel says it is stopped (SIGSTOP), after ``SILENT_FACTOR`` timeouts if it is merely
+    silent (a deadlock; a loaded machine can starve a process for a few hundred ms without anything wrong);
+    so is one that exits before the end with a non-zero status or a signal. ``check()`` returns the new
+    faults, each with the launcher's clock at detection."""
+
+    def __init__(self, processes: list, hang_timeout_s: float) -> None:
+        self.processes = processes
+        self.timeout_ns = round(hang_timeout_s * 1e9)
+        self.last_ns: dict[str, int] = {}
+        self.running: set[str] = set()
+        self.finished: set[str] = set()
+        self.faulted: set[str] = set()
+        self.hung: set[str] = set()
+
+    def watch_all(self) -> None:
+        now = time.monotonic_ns()
+        for p in self.processes:
+            self.running.add(p.name)
+            self.last_ns[p.name] = max(self.last_ns.get(p.name, now), now)
+
+    def heard(self, name: str, state: ProcessState) -> None:
+        self.last_ns[name] = time.monotonic_ns()
+        if state >= ProcessState.RUNNING:
+            self.running.add(name)
+        if state >= ProcessState.STOPPING:  # stopping, failed or held: no longer watched for silence
+            self.finished.add(name)
+
+    def check(self) -> list[dict]:
+        now = time.monotonic_ns()
+        out = []
+        for p in self.processes:
+            if p.name in self.faulted:
+                continue
+            code = p.popen.poll()
+            if code is not None and code != 0:
+                tail = p.log.read_text(errors="replace").strip().splitlines()[-1:] if p.log.exists() else []
+                how = f"was killed by signal {-code}" if code < 0 else f"exited with status {code}"
+                message = f"the {p.name} process {how}" + (f": {tail[0]}" if tail and code > 0 else "") + \
+                    f" (log: {p.log})"
+                out.append(self._fault(p.name, "died", now, message))
+            elif code is None and p.name in self.running and p.name not in self.finished \
+                    and now - self.last_ns.get(p.name, now) > self.timeout_ns:
+                silent_ns = now - self.last_ns[p.name]
+                state = _process_state(p.popen.pid)
+                # stopped (SIGSTOP, a debugger): at once; silent but runnable (a loaded machine): only much later
+                if state in ("T", "t") or silent_ns > SILENT_FACTOR * self.timeout_ns:
+                    what = "stopped" if state in ("T", "t") else f"in state {state or '?'}"
+                    self.hung.add(p.name)
+                    out.append(self._fault(p.name, "hung", now, f"the {p.name} process is not responding (no "
+                                           f"health for {silent_ns / 1e9:.2f} s, {what}) (log: {p.log})"))
+        return out
+
+    def _fault(self, name: str, kind: str, now: int, message: str) -> dict:
+        self.faulted.add(name)
+        return {"process": name, "kind": kind, "detected_ns": now, "last_health_ns": self.last_ns.get(name, 0),
+                "message": message}
+
+
+@dataclass
+class _Process:
+    name: str
+    popen: object
+    log: Path
+
+
+def _spawn(name: str, args: list[str], run_dir: Path) -> _Process:
+    log = run_dir / f"{name}.log"
+    fh = log.open("w")
+    popen = subprocess.Popen([sys.executable, "-m", *args], stdout=fh, stderr=subprocess.STDOUT)
+    return _Process(name, popen, log)
+
+
+def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = None,
+                 status: bool = True, ready_timeout_s: float = 60.0, lead_s: float = 0.5,
+                 on_bus=None) -> dict:
+    """Make the pty pair and the zenoh hub, start the four processes, wait until each reports READY, start them
+    on a common t0, record every stream, and shut everything down on completion, on Ctrl-C or when a process
+    dies (LaunchError naming it; the recording so far is kept and readable).
+
+    ``on_bus(bus, hub)`` (optional) is called once the launcher's session is up, before the processes start
+    (``rtp bench`` attaches its probes there). The result holds the recording's path, the loops' health, the
+    workstation's counters and, per process, the statistics it printed when its loop ended."""
+    recording = Path(recording) if recording is not None else Path("out") / f"{cfg.experiment.id}_realtime.mcap"
+    run_dir = recording.with_suffix("")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    resolved = run_dir / "config.json"
+    resolved.write_text(json.dumps(cfg.to_dict()))
+    hub = f"tcp/127.0.0.1:{free_tcp_port()}"
+    bus = Bus(BusConfig(listen=(hub,)))
+    pty = None
+    if cfg.link.url == "pty":
+        pty = PtyPair(run_dir / "serial_puma", run_dir / "serial_workstation")
+        puma_end, workstation_end = pty.url_a, pty.url_b
+    else:
+        puma_end, workstation_end = cfg.link.url, cfg.link.url
+    if cfg.link.inject:  # rt_pipeline.faults.serial on the PUMA's end: a bad line, by URL
+        puma_end = f"faulty://{puma_end}?{cfg.link.inject}"
+    if on_bus is not None:
+        on_bus(bus, hub)
+    recorder = RecorderProcess(recording, cfg.to_dict())
+    everything = bus.subscribe_fifo(keys.ALL, 1 << 16)
+    health = bus.subscribe_fifo(keys.ALL_HEALTH, 4096)
+    control = bus.publisher(keys.LAUNCHER_CONTROL)
+    stop_recording = threading.Event()
+
+    def record() -> None:
+        while not stop_recording.is_set():
+            sample = everything.try_recv()
+            if sample is None:
+                recorder.flush()  # to the writer process: a launcher killed now loses nothing it took
+                time.sleep(0.005)  # drain in batches: the log time is when the recorder took the message
+                continue
+            recorder.add(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic_ns())
+        while (sample := everything.try_recv()) is not None:
+            recorder.add(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic_ns())
+
+    recorder_thread = threading.Thread(target=record, name="recorder", daemon=True)
+    recorder_thread.start()
+    processes: list[_Process] = []
+    common = ["--config", str(resolved), "--connect", hub]
+    failure = None
+    faults: list[dict] = []
+    watch: _FaultWatch | None = None
+    states: dict[str, Health] = {}
+    try:
+        for device in DEVICE_ORDER:
+            module = getattr(cfg.devices, device)
+            if module == "external":
+                continue
+            extra = ["--serial", puma_end] if device == "puma" else []
+            if device in ("puma", "two_link") and cfg.realtime.fifo_priority:
+                extra += ["--fifo", str(cfg.realtime.fifo_priority)]
+            if device == "camera" and cfg.realtime.camera_fifo_priority:
+                extra += ["--fifo", str(cfg.realtime.camera_fifo_priority)]
+            processes.append(_spawn(device, [module, *common, "--seed", str(seed), *extra], run_dir))
+        workstation = FAULTY_WORKSTATION if cfg.faults.schedule else WORKSTATION
+        ws_args = [workstation, *common, "--serial", workstation_end]
+        processes.append(_spawn("workstation", ws_args, run_dir))
+        names = {p.name for p in processes}
+
+        watch = _FaultWatch(processes, cfg.realtime.hang_timeout_s)
+
+        def poll_health() -> None:
+            while (sample := health.try_recv()) is not None:
+                msg = decode(sample.payload.to_bytes())
+                if isinstance(msg, Health):
+                    name = str(sample.key_expr).split("/")[1]
+                    states[name] = msg
+                    watch.heard(name, msg.state)
+
+        def check_processes(allow_continue: bool) -> None:
+            for fault in watch.check():
+                faults.append(fault)
+                if not allow_continue or cfg.realtime.on_process_fault == "stop":
+                    raise LaunchError(fault["message"])
+                print(f"rtp run: {fault['message']}; the run goes on without it", file=sys.stderr, flush=True)
+
+        deadline = time.monotonic() + ready_timeout_s
+        while True:
+            poll_health()
+            check_processes(allow_continue=False)
+            ready = {n for n, h in states.items() if h.state != ProcessState.STARTING}
+            if names <= ready:
+                break
+            if time.monotonic() > deadline:
+                raise LaunchError(f"not ready after {ready_timeout_s:g} s: {', '.join(sorted(names - ready))}")
+            time.sleep(0.02)
+        pre_roll_s = 3.0  # the robots' pre-rolls start before t = 0
+        t0 = time.monotonic_ns() + round((lead_s + pre_roll_s) * 1e9)
+        control.put(json.dumps({"command": "start", "t0_ns": t0}).encode())
+        watch.watch_all()  # from now on every process reports at 10 Hz until it stops
+        end = t0 + round((cfg.experiment.duration_s + 3.0) * 1e9)
+        line = _StatusLine(status)
+        next_status = 0.0
+        while time.monotonic_ns() < end:
+            poll_health()
+            check_processes(allow_continue=True)
+            if all(p.popen.poll() is not None or p.name in watch.faulted for p in processes
+                   if p.name != "workstation") and time.monotonic_ns() > t0 + round(cfg.experiment.duration_s * 1e9):
+                break
+            if time.monotonic() >= next_status:
+                control.put(b'{"command": "heartbeat"}')  # the robots stop their arms if this goes silent
+                line.update((time.monotonic_ns() - t0) / 1e9, states, recorder.counts)
+                next_status = time.monotonic() + 0.1
+            time.sleep(0.02)  # the hang watch's resolution: detection within hang_timeout_s + 20 ms
+        line.close()
+    except KeyboardInterrupt:
+        failure = LaunchError("interrupted (Ctrl-C); the processes were stopped")
+    except LaunchError as exc:
+        failure = exc
+    finally:
+        control.put(json.dumps({"command": "stop"}).encode())
+        for p in processes:
+            if watch is not None and p.name in watch.hung:
+                p.popen.kill()  # a stopped (SIGSTOP) process cannot act on the stop command
+            try:
+                p.popen.wait(timeout=5.0)
+            except Exception:  # still running after the stop command: end it
+                p.popen.terminate()
+                try:
+                    p.popen.wait(timeout=3.0)
+                except Exception:
+                    p.popen.kill()
+        time.sleep(0.2)
+        stop_recording.set()
+        recorder_thread.join(timeout=5.0)
+        loops = {n: {"lateness_p99_us": h.lateness_p99_us, "missed": h.missed, "ticks": h.ticks}
+                 for n, h in states.items() if n != "workstation"}
+        counters = _workstation_counters(run_dir / "workstation.log")
+        recorder.add_metadata("rtp.run", {"mode": "realtime", "seed": seed,
+                                          "estimator": cfg.observer.estimator,
+                                          "t0_ns": locals().get("t0", 0), "loops": loops, "counters": counters,
+                                          "failure": str(failure) if failure else "", "faults": faults})
+        recorder.close()
+        bus.close()
+        if pty is not None:
+            pty.close()
+    if failure is not None:
+        raise failure
+    return {"recording": str(recording), "loops": loops, "counters": counters, "faults": faults,
+            "recorded_counts": dict(recorder.counts),
+            "process_stats": _process_stats(run_dir)}
+
+
+def _process_stats(run_dir: Path) -> dict:
+    """What each process printed on its last lines: the devices' loop statistics, the workstation's samples."""
+    out = {}
+    for log in sorted(run_dir.glob("*.log")):
+        for line in reversed(log.read_text(errors="replace").splitlines()):
+            if line.startswith('{"device_stats"'):
+                out[log.stem] = json.loads(line)["device_stats"]
+                break
+            if line.startswith('{"workstation"'):
+                out[log.stem] = json.loads(line)["workstation"]
+                break
+    return out
+
+
+def _workstation_counters(log: Path) -> dict:
+    if not log.exists():
+        return {}
+    for line in reversed(log.read_text().splitlines()):
+        if line.startswith('{"workstation"'):
+            w = json.loads(line)["workstation"]
+            return {"frames_received": w["frames"], "crc_errors": w["crc_errors"],
+                    "sequence_gaps": w["sequence_gaps"], "velocities_received": w["velocities"]}
+    return {}
+
+
+class _StatusLine:
+    """One live line (rich): run time, frames tracked, loop health."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self._live = None
+        if enabled:
+            self._live = Live("", console=Console(stderr=True), refresh_per_second=8, transient=False)
+            self._live.start()
+
+    def update(self, t_s: float, states: dict, counts: dict) -> None:
+        if not self._live:
+            return
+        parts = [f"t = {t_s:6.2f} s", f"frames {counts.get('rtp/camera/frame', 0)}",
+                 f"estimates {counts.get('rtp/observer/estimate', 0)}"]
+        for name in ("puma", "two_link"):
+            h = states.get(name)
+            if h is not None and h.state == ProcessState.RUNNING:
+                parts.append(f"{name} p99 {h.lateness_p99_us:.0f} us, missed {h.missed}")
+        self._live.update(" | ".join(parts))
+
+    def close(self) -> None:
+        if self._live:
+            self._live.stop()
+            if not self._live.console.is_terminal:  # rich ends the last status without a newline in a log
+                self._live.console.line()

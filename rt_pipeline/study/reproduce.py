@@ -1,0 +1,180 @@
+"""``rtp reproduce``: the thesis's seven experiment sets, several seeds each, beside Tables 5-1 to 5-4.
+
+For every set, estimator (by default ``lmi`` and ``thesis``: the UIO with the designed and with the printed gains)
+and seed a full run (lockstep by default: deterministic, all components in one process) is recorded and
+analysed; the markdown summary gives, per set and axis, the steady-state RMS (mean and spread over the seeds)
+beside the thesis's value, and the times to 5 cm and 2 cm. The Tables 5-1/5-2 experiment is redone as
+the thesis did it: Kc is re-estimated by least squares (Eq. 2-15) from exp1_set1's recording (the lab's ground
+truth normalised coordinates against the tracked pixels), and Exp. I set 2 and Exp. II set 1 are run with the
+calibrated and with the re-estimated Kc.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import rich.progress
+
+from rt_pipeline.core.vision.calibration import calibrate
+from rt_pipeline.experiment.config import ExperimentConfig, list_experiments, load_config
+from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
+from rt_pipeline.launch.lockstep import run_lockstep
+from rt_pipeline.launch.realtime import run_realtime
+from rt_pipeline.study.analysis import analyse, relative_position
+
+
+def run_one(cfg: ExperimentConfig, estimator: str, seed: int, out_dir: Path, mode: str = "lockstep",
+            keep: bool = True) -> dict:
+    """One recorded run of the set with ``estimator`` in the workstation; its analysis's summary."""
+    cfg = dataclasses.replace(cfg, observer=dataclasses.replace(cfg.observer, estimator=estimator))
+    path = out_dir / f"{cfg.experiment.id}_{estimator}_{mode}_seed{seed}.mcap"
+    if mode == "lockstep":
+        run_lockstep(cfg, seed=seed, recording=path)
+    else:
+        run_realtime(cfg, seed=seed, recording=path, status=False)
+    summary = analyse(read_recording(path, skip=(FRAME_TOPIC,))).summary()
+    if not keep:  # a recording is about 80 MB (every frame, lossless): keep only what was asked for
+        path.unlink()
+        summary["recording"] = None
+    return summary
+
+
+def recovered_kc(recording: Path) -> tuple[np.ndarray, float]:
+    """Kc by Eq. 2-15 from a static-point recording: lab truth (normalised) against the tracked pixels."""
+    rec = read_recording(recording, skip=(FRAME_TOPIC,))
+    estimates = rec.topics["rtp/observer/estimate"]
+    t_ns = np.array([e["sample_time_ns"] for e in estimates], dtype=float)
+    pixels = np.array([e["pixel"] for e in estimates], dtype=float)
+    r = relative_position(rec.topics["rtp/puma/state"], rec.topics["rtp/two_link/state"], t_ns)
+    keep = np.all(np.isfinite(pixels), axis=1)
+    result = calibrate(r[keep, :2] / r[keep, 2:3], pixels[keep])
+    return result.K_c, result.residual_rms_px
+
+
+def _mean_spread(values: list[float]) -> tuple[float, float]:
+    a = np.array(values, dtype=float)
+    return float(np.nanmean(a)), float(np.nanstd(a))
+
+
+def reproduce(sets: list[str] | None = None, seeds: int = 5, estimators: tuple[str, ...] = ("lmi", "thesis"),
+              out_dir: Path = Path("out/reproduce"), mode: str = "lockstep", duration_s: float | None = None,
+              progress: bool = True, keep_recordings: bool = False) -> str:
+    sets = sets or list_experiments()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    jobs = [(name, est, seed) for name in sets for est in estimators for seed in range(seeds)]
+    results: dict[tuple[str, str], list[dict]] = {}
+    with Progress(progress, len(jobs) + (4 if "exp1_set1" in sets else 0)) as bar:
+        for name, est, seed in jobs:
+            cfg = with_duration(load_config(name), duration_s)
+            bar.describe(f"{name} {est} seed {seed}")
+            keep = keep_recordings or (name == "exp1_set1" and seed == 0)  # the Kc experiment reads that one
+            results.setdefault((name, est), []).append(run_one(cfg, est, seed, out_dir, mode, keep))
+            bar.advance()
+        kc_rows = _kc_experiment(estimators[0], out_dir, mode, duration_s, bar) if "exp1_set1" in sets else []
+    return _markdown(sets, estimators, seeds, results, kc_rows, mode)
+
+
+def with_duration(cfg: ExperimentConfig, duration_s: float | None) -> ExperimentConfig:
+    if duration_s is None:
+        return cfg
+    return dataclasses.replace(cfg, experiment=dataclasses.replace(cfg.experiment, duration_s=duration_s))
+
+
+def _kc_experiment(estimator: str, out_dir: Path, mode: str, duration_s: float | None, bar) -> list[tuple]:
+    base = out_dir / f"exp1_set1_{estimator}_{mode}_seed0.mcap"
+    if not base.exists():
+        run_one(with_duration(load_config("exp1_set1"), duration_s), estimator, 0, out_dir, mode)
+    K, residual = recovered_kc(base)
+    rows = []
+    for name in ("exp1_set2", "exp2_set1"):
+        cfg = with_duration(load_config(name), duration_s)
+        bar.describe(f"{name}: calibrated vs re-estimated Kc")
+        before = run_one(cfg, estimator, 0, out_dir / "kc_calibrated", mode, keep=False)
+        bar.advance()
+        optimised = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, K_c=tuple(map(tuple, K))))
+        after = run_one(optimised, estimator, 0, out_dir / "kc_reestimated", mode, keep=False)
+        bar.advance()
+        thesis = cfg.thesis
+        rows.append((name, before["rms_m"], after["rms_m"],
+                     thesis.rms_without_Kc_optimization_m if thesis else (), thesis.rms_with_Kc_optimization_m
+                     if thesis else ()))
+    rows.insert(0, ("Kc", K, residual))
+    return rows
+
+
+def _markdown(sets, estimators, seeds, results, kc_rows, mode) -> str:
+    lines = [f"# Thesis experiments reproduced ({mode}, {seeds} seed{'s' if seeds != 1 else ''} per set)", "",
+             "Steady-state RMS position error (m) over t >= settle time, mean +- spread over the seeds, beside the "
+             "thesis's Tables 5-3 and 5-4; times (s) after which |e| stays below 5 cm and 2 cm (nan: not by the "
+             "end of the run).", ""]
+    for est in estimators:
+        lines += [f"## Estimator: {est}", "",
+                  "| set | x (m) | thesis x | y (m) | thesis y | z (m) | thesis z | to 5 cm (s) | to 2 cm (s) |"
+                  " final / initial abs error (m) | tracking (px) |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for name in sets:
+            rs = results.get((name, est), [])
+            if not rs:
+                continue
+            cells = [name]
+            thesis = rs[0]["thesis_rms_m"]
+            for axis in "xyz":
+                m, s = _mean_spread([r["rms_m"][axis] for r in rs])
+                cells += [f"{m:.4f} +- {s:.4f}", f"{thesis[axis]:.4f}"]
+            for key in ("time_to_5cm_s", "time_to_2cm_s"):
+                m, _ = _mean_spread([r[key] for r in rs])
+                cells.append("nan" if math.isnan(m) else f"{m:.2f}")
+            final, initial = (_mean_spread([r[k] for r in rs])[0] for k in ("final_error_m", "initial_error_m"))
+            cells.append(f"{final:.3f} / {initial:.3f}")
+            cells.append(f"{_mean_spread([r['tracking_rms_px'] for r in rs])[0]:.3f}")
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    if kc_rows:
+        (_, K, residual), rows = kc_rows[0], kc_rows[1:]
+        lines += ["## Tables 5-1 and 5-2: calibrated Kc against the Kc re-estimated from exp1_set1", "",
+                  f"Re-estimated Kc (Eq. 2-15, pixel residual {residual:.3f} px RMS): f = {K[0, 0]:.2f}, "
+                  f"alpha f = {K[1, 1]:.2f}, cx = {K[0, 2]:.2f}, cy = {K[1, 2]:.2f}.", "",
+                  "| set | axis | calibrated Kc (m) | re-estimated Kc (m) | thesis w/o optimisation | thesis with |",
+                  "|---|---|---|---|---|---|"]
+        for name, before, after, t_without, t_with in rows:
+            for i, axis in enumerate("xyz"):
+                tw = f"{t_without[i]:.4f}" if t_without else ""
+                tw2 = f"{t_with[i]:.4f}" if t_with else ""
+                lines.append(f"| {name} | {axis} | {before[axis]:.4f} | {after[axis]:.4f} | {tw} | {tw2} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+class Progress:
+    """A rich progress bar over ``total`` steps (nothing when not ``enabled``)."""
+
+    def __init__(self, enabled: bool, total: int) -> None:
+        self.enabled = enabled
+        self.total = total
+        self._progress = None
+        self._task = None
+
+    def __enter__(self) -> Progress:
+        if self.enabled:
+            bar = rich.progress
+            self._progress = bar.Progress(bar.TextColumn("{task.description}"), bar.BarColumn(),
+                                          bar.TextColumn("{task.completed}/{task.total}"), bar.TimeElapsedColumn(),
+                                          transient=False)
+            self._progress.start()
+            self._task = self._progress.add_task("runs", total=self.total)
+        return self
+
+    def describe(self, text: str) -> None:
+        if self._progress:
+            self._progress.update(self._task, description=text)
+
+    def advance(self) -> None:
+        if self._progress:
+            self._progress.advance(self._task)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._progress:
+            self._progress.stop()
