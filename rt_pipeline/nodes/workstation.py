@@ -131,7 +131,7 @@ class FrameEstimation:
             return (int(ObserverStatus.NOT_INITIALISED) if self.t_first_ns is None else 0), flags
         est = self.estimator
         start = time.perf_counter_ns()
-        t_rel = (t_frame_ns - (self.t_first_ns or t_frame_ns)) / 1e9
+        t_rel = 0.0 if self.t_first_ns is None else (t_frame_ns - self.t_first_ns) / 1e9
         held = stale and self._hold
         if self.t_first_ns is None:
             self.t_first_ns = t_frame_ns

@@ -1,11 +1,12 @@
-"""Quality of service per stream and the zenoh session settings every process uses (DESIGN.md section 4).
+"""Quality of service per stream and the zenoh session settings every process uses (docs/WIRE.md).
 
 Pure data, shared by the workstation's bus (``rt_pipeline.io.bus``) and the emulators' devices, so both sides
 of a link agree without importing each other. Names are zenoh's enum member names.
 
 Velocities and state go at real-time priorities with BLOCK congestion control (nothing dropped silently);
-frames at DATA priority with DROP (a late frame is worth nothing); health in the background. Each stream has
-its own priority: BLOCK traffic at one priority can stall DROP traffic at the same priority (measured_here.md).
+frames at DATA priority with DROP (a late frame is worth nothing); health and status in the background. DROP
+traffic does not share a priority with BLOCK traffic: in zenoh, BLOCK traffic at one priority can stall DROP
+traffic at the same priority.
 """
 
 from __future__ import annotations
@@ -23,7 +24,9 @@ class StreamQos:
 
 STREAMS: dict[str, StreamQos] = {
     "velocity": StreamQos("REAL_TIME", "BLOCK", True),
+    "true_velocity": StreamQos("INTERACTIVE_HIGH", "BLOCK", True),
     "state": StreamQos("INTERACTIVE_HIGH", "BLOCK", True),
+    "truth": StreamQos("INTERACTIVE_HIGH", "BLOCK", True),
     "estimate": StreamQos("DATA_HIGH", "BLOCK", True),
     "frame": StreamQos("DATA", "DROP", False),
     "health": StreamQos("DATA_LOW", "DROP", False),

@@ -63,3 +63,26 @@ def test_the_mount_error_separates_the_lab_truth_from_the_exact_one() -> None:
     expected = np.linalg.norm(rpy[:2]) * cfg.scene.camera_height_m + np.linalg.norm(offset)  # small-angle size
     gap = np.linalg.norm(lab_truth - exact)
     assert 0.3 * expected < gap < 2.0 * expected
+
+
+def test_the_lab_is_laid_out_once_for_every_device_of_a_process() -> None:
+    from hw_emulators.devices.camera import CameraDevice
+    from hw_emulators.devices.two_link import TwoLinkDevice
+    from hw_emulators.lab import LabSetup
+    from hw_emulators.models.two_link import end_effector_position
+    from rt_pipeline.rt.lockstep import MemoryBus
+
+    config = load_config("exp2_set1").to_dict()
+    cache: dict = {}
+    setup = LabSetup.from_config(config, cache)
+    assert LabSetup.from_config(config, cache) is setup  # built once per process
+    assert LabSetup.from_config(config) is not setup  # without a cache: built afresh
+    arm, camera = TwoLinkDevice(config, MemoryBus(), cache), CameraDevice(config, MemoryBus(), cache=cache)
+    assert arm.layout is setup.layout and camera.arm_params is setup.two_link
+    # the arm's base faces the target's start: at q = 0 its tip lies on the line from the base to the start
+    base, start = np.array(setup.layout.two_link_base), np.array(setup.layout.target_start)
+    tip = np.array(end_effector_position((0.0, 0.0), setup.two_link))
+    direction = (start - base)[:2] / np.linalg.norm((start - base)[:2])
+    assert (tip - base)[:2] / np.linalg.norm((tip - base)[:2]) == pytest.approx(direction)
+    static = load_config("exp1_set1").to_dict()
+    assert LabSetup.from_config(static).two_link is None  # a target fixed to the table: no arm

@@ -142,3 +142,16 @@ def test_pty_pair_command_serves_two_tty_paths_until_terminated(tmp_path) -> Non
         proc.terminate()
         assert proc.wait(timeout=5) == 0
     assert not (tmp_path / "a").exists()
+
+
+def test_the_link_names_the_fault_injector_to_pyserial_only_for_a_faulty_url() -> None:
+    """Production code does not import the fault injector: pyserial loads it by package name when a faulty://
+    URL is opened (a fresh interpreter, so that nothing else has imported it)."""
+    code = ("import sys\n"
+            "from rt_pipeline.io.serial_link import open_port\n"
+            "port = open_port('loop://')\n"
+            "assert 'rt_pipeline.faults.serial' not in sys.modules, 'imported without a faulty URL'\n"
+            "port = open_port('faulty://loop://?seed=1&drop=0.5')\n"
+            "assert type(port).__module__ == 'rt_pipeline.faults.serial', type(port)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr

@@ -23,6 +23,7 @@ from rt_pipeline.launch.lockstep import run_lockstep
 from rt_pipeline.launch.realtime import run_realtime
 from rt_pipeline.study.analysis import analyse
 from rt_pipeline.study.replay import replay
+from rt_pipeline.wire.messages import ProcessState
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -84,6 +85,13 @@ def test_realtime_run_loses_nothing_and_agrees_with_lockstep(tmp_path: Path) -> 
     for axis in "xyz":
         assert abs(rt["rms_m"][axis] - ls["rms_m"][axis]) < 0.02, (axis, rt["rms_m"], ls["rms_m"])
     assert set(rt["loops"]) >= {"puma", "two_link"}
+    # the workstation's books on the bus (rtp/workstation/status), the last one after its final frame
+    rec = read_recording(rt_path, skip=(FRAME_TOPIC,))
+    books = rec.topics["rtp/workstation/status"]
+    assert books[-1]["frames"] == books[-1]["tracked"] == books[-1]["estimates"] == 301
+    assert books[-1]["velocities"] == rt["velocity_messages"]["received"]
+    states = {h["state"] for h in rec.topics["rtp/workstation/health"]}
+    assert {int(ProcessState.READY), int(ProcessState.RUNNING), int(ProcessState.STOPPING)} <= states
 
 
 @pytest.mark.realtime
