@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_core.py [--repeat N] [--json PATH]      (or: make bench)
 
-Goals (issue 2): observer step < 20 us, design < 0.2 s (build, solve and check, after imports), the command
+Goals: observer step < 20 us, design < 0.2 s (build, solve and check, after imports), the command
 < 3 s including interpreter start-up and imports. Timings are medians; this is a shared 2-core machine.
 """
 

@@ -1,4 +1,4 @@
-"""Benchmarks of the real-time runtime and links (issue: runtime and links), all on this machine's loopback.
+"""Benchmarks of the real-time runtime and links, all on this machine's loopback.
 
     .venv/bin/python benchmarks/bench_links.py [--loop-seconds 60] [--json PATH]
 

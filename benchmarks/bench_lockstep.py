@@ -5,7 +5,7 @@
 Each run is what ``rtp run CONFIG --mode lockstep`` times as "run took": every component in one process on the
 simulated clock, the recording written by its writer process (``--no-record``: the simulation alone, which shows
 how much of a run the writer's share of the two cores costs). Start-up (imports, compiled kernels, the estimator's
-design) is done once per set before the timed runs. Goal (issue 6): at least 3x real time, a 9 s set in 3 s or
+design) is done once per set before the timed runs. Goal: at least 3x real time, a 9 s set in 3 s or
 less. This is a shared 2-core machine whose speed varies over an hour by up to 2x: the "host" line times one
 compiled PUMA gravity call (1.0 us on a quiet host) so that runs on different days can be compared.
 """

@@ -26,7 +26,7 @@ depends on the plan; the time-scaling joins exactly, is a closed form of t (dete
 one polynomial per sample.
 
 Pure module, plain floats. The paths and the joint references are compiled kernels (one
-``JointTrajectory.sample`` is one call, about 2.5 us); each path's ``kernel_params`` are its kernel's form.
+``JointTrajectory.sample`` is one call); each path's ``kernel_params`` are its kernel's form.
 """
 
 from __future__ import annotations

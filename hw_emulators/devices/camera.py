@@ -87,8 +87,8 @@ class UnitNoise:
     """The standard-normal field of frame ``seq`` (float32, reproducible per (seed, seq)), made one frame ahead.
 
     The field depends on nothing but (seed, seq) (``renderer.unit_noise``), so after frame k a worker thread
-    draws frame k + 1's while the caller goes on (``cv2.randn`` releases the GIL): 1.2 ms less per frame on the
-    caller's thread, the same numbers as the renderer's own. The returned array stays valid until the next
+    draws frame k + 1's while the caller goes on (``cv2.randn`` releases the GIL): the draw leaves the caller's
+    thread, and the numbers are the renderer's own. The returned array stays valid until the next
     ``get``.
     """
 

@@ -79,7 +79,7 @@ def run_realtime(component: DeviceComponent, session, fifo_priority: int | None 
     control = session.subscribe_fifo(CONTROL_KEY, 64)
     stop = {"flag": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__("flag", True))
-    freeze_heap()  # set-up is done: no full collection of its heap inside the loop (34 ms)
+    freeze_heap()  # set-up is done: no full collection of its heap inside the loop
     t0_ns = wait_for_start(health, control, lambda: stop["flag"], clock.now_ns)
     if t0_ns is None:
         return 0

@@ -1,4 +1,4 @@
-"""The emulated devices' zenoh session: the lab PCs' side of the network (DESIGN.md section 4).
+"""The emulated devices' zenoh session: the lab PCs' side of the network (docs/WIRE.md).
 
 Built from the same shared settings as the workstation's bus (``rt_pipeline.wire.qos``): peer mode, loopback
 endpoints, multicast scouting off, each stream with its own priority and congestion control.

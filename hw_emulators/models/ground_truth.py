@@ -4,8 +4,8 @@
 
 with R the camera's rotation in the world (from the PUMA's forward kinematics and the tool transform) and
 r_obj, r_cam world positions (the two-link's forward kinematics, the camera's projection centre). Also the
-true camera twist and the true target velocity, both in the camera frame (DESIGN.md section 5:
-v_c, omega relative to the world, expressed in the camera frame). Pure: no I/O, no numpy in the per-tick path.
+true camera twist and the true target velocity, both in the camera frame (Eq. 2-3: v_c, omega relative to
+the world, expressed in the camera frame). Pure: no I/O, no numpy in the per-tick path.
 """
 
 from __future__ import annotations

@@ -46,7 +46,7 @@ Dynamics (inertial parameters: Armstrong, Khatib and Burdick 1986)
 ------------------------------------------------------------------
 B. Armstrong, O. Khatib, J. Burdick, "The explicit dynamic model and inertial parameters of the PUMA 560 arm",
 Proc. IEEE ICRA 1986, pp. 510-518, as tabulated in the Robotics Toolbox for MATLAB (P. Corke), model
-``mdl_puma560akb.m`` ("Puma560-AKB"), collected in ``/work/shared/reference/robot_parameters.toml``.
+``mdl_puma560akb.m`` ("Puma560-AKB"); the tests hold them against ``tests/data/published_robot_parameters.toml``.
 
 =====  ========  ======================  =================================  ===========  =========
 link   mass kg   COM in AKB frame (m)    I about COM (Ixx,Iyy,Izz) kg m^2   Jm kg m^2    G
@@ -134,8 +134,8 @@ Other tables of the same arm (both tested in ``tests/hw_emulators/test_puma560.p
   by pi about z (``F_FROM_CORKE_BASE``); the joint-6 frames then coincide and the wrist centres agree to the
   length differences (about 2 mm).
 
-Algorithms and cost (measured on this 2-vCPU machine, Python 3.11; see the benchmark)
-------------------------------------------------------------------------------------
+Algorithms and cost
+-------------------
 * Inverse dynamics: recursive Newton-Euler in the link frames (Craig's outward/inward iterations, moments
   about the link-frame origins).
 * Forward dynamics: composite-rigid-body algorithm (CRBA) for the mass matrix, one Newton-Euler pass with
@@ -147,11 +147,11 @@ Algorithms and cost (measured on this 2-vCPU machine, Python 3.11; see the bench
 * Integrator of ``Puma560Plant`` (leapfrog with a predicted mid-step velocity, one forward-dynamics call per
   tick): see its docstring.
 
-Everything called per tick is a kernel (``_kernel``): scalar code on floats, compiled by numba in nopython mode
-(cached on disk; ``load_kernels`` loads them before a loop starts), with the Python original as ``py_func``
-(the tests run both and compare). Compiled, per call: ``forward_dynamics_floats`` 3.3 us (47-70 us as Python),
-one plant step 3.3 us, ``gravity_floats`` 1.0 us (8 us), ``camera_pose_floats`` 1.1 us (14 us),
-``camera_state_floats`` 1.5 us (17 us). The public kinematics functions take and return numpy arrays. The
+Everything called per tick is a kernel (``compiled.kernel``): scalar code on floats, compiled by numba in
+nopython mode (cached on disk; ``load_kernels`` loads them before a loop starts), with the Python original as
+``py_func`` (the tests run both and compare); a compiled call costs a few microseconds, about a tenth of the
+Python original (``benchmarks/bench_puma.py`` times them). The public kinematics functions take and return
+numpy arrays. The
 kinematics functions always use Table 4-1; ``Puma560Parameters``' lengths only enter the dynamics. Pure module:
 no I/O, no clock, no threads.
 """
@@ -1194,7 +1194,7 @@ class Puma560Plant:
     Measured energy error over 10 s of free motion (tau = 0, no friction, motor inertia on, dt = 1 ms, from a
     tilted pose with all joints moving, up to 4.5 rad/s; ``test_energy_is_conserved_in_free_motion``), relative
     to the initial kinetic energy plus the potential energy above its minimum (65.7 J): leapfrog max 1.6e-6,
-    semi-implicit Euler max 1.7e-3 (over the 0.1 % budget). Cost: one forward dynamics per tick (3.3 us).
+    semi-implicit Euler max 1.7e-3 (over the 0.1 % budget). Cost: one forward dynamics per tick.
 
     Counters: ``ticks``, ``last_step_ns``, ``max_step_ns`` (``time.perf_counter_ns``). ``step`` is one compiled
     kernel (``plant_step_kernel``).

@@ -8,8 +8,8 @@ fiduciary marker of Figs. 5-4) sits at the tip of link 2.
 
 Dynamic model (Patre, MacKunis, Makkar and Dixon, "Asymptotic tracking for systems with structured and
 unstructured uncertainties", IEEE Trans. Control Syst. Technol. 16(2), 2008, the thesis's reference [23]; the
-parameter values are those of the same group's public code for this "IMI" arm, collected in
-``/work/shared/reference/robot_parameters.toml`` section ``[two_link]``)::
+parameter values are those of the same group's public code for this "IMI" arm; the tests hold them against
+``tests/data/published_robot_parameters.toml``, section ``[two_link]``)::
 
     M(q) qdd + Vm(q, qd) qd + Fd qd + Fs tanh(k qd) = tau
 
@@ -53,8 +53,8 @@ counter-clockwise seen from above, +z up). The end effector (the target marker) 
 ``base_position_m``; its world z is the base z (the arm moves in the horizontal plane z = base z).
 Elbow convention of ``inverse_kinematics``: ``elbow="up"`` gives q2 in [0, pi], ``"down"`` q2 in [-pi, 0].
 
-Everything here is plain Python floats on tuples (numpy costs tens of microseconds per call on 2-vectors,
-``/work/shared/reference/measured_here.md``). Pure module: no I/O, no clock, no threads.
+Everything here is plain Python floats on tuples: a numpy call on a 2-vector costs more than the arithmetic it
+does. Pure module: no I/O, no clock, no threads.
 """
 
 from __future__ import annotations
@@ -334,7 +334,7 @@ class TwoLinkPlant:
     ``q``, ``qd`` (tuples, rad and rad/s), ``qdd`` (last acceleration at the start of the tick), ``t`` (s),
     ``ticks``, ``last_step_ns`` (self-timing). Measured: kinetic energy drift without torque or friction
     about 1e-13 relative over 10 s at 1 ms (``tests/hw_emulators/test_two_link.py``); one step, a compiled kernel
-    (``rk4_kernel``), 2.5 us (``benchmarks/bench_two_link.py``).
+    (``rk4_kernel``; ``benchmarks/bench_two_link.py`` times it).
     """
 
     def __init__(self, params: TwoLinkParameters = DEFAULT_PARAMETERS, dt: float = 1e-3, q0: Vec2 = (0.0, 0.0),

@@ -228,7 +228,7 @@ class SensorModel:
     """CCD exposure and noise (see the module docstring for the choice of defaults).
 
     ``illumination_e_per_s``: photo-electrons per second collected by an albedo-1 surface (scene brightness).
-    ``shot_noise``: "gaussian" (variance = signal, fast) or "poisson" (exact, about 15 ms per frame).
+    ``shot_noise``: "gaussian" (variance = signal, fast) or "poisson" (exact, several times slower).
     ``max_blur_step_px``: sub-exposures of the marker are added until its image moves less than this between
     two of them (when poses are given as callables), up to ``max_sub_exposures``;
     ``max_background_blur_step_px`` is the same for the table (its finest texture detail is about 3 px wide, so
@@ -468,7 +468,7 @@ class SceneRenderer:
         t = self.scene.marker_texel_m
         n = math.ceil(2 * (g.ring_radius_m + 3 * t) / t) | 1
         prem, cov = _supersampled_texture(n, t, lambda a, b: _marker_albedo(a, b, g))
-        # two single-channel textures: cv2.warpPerspective is about 6x faster on one channel than on two
+        # two single-channel textures: cv2.warpPerspective is much faster on one channel than on two
         self._marker_prem = np.ascontiguousarray(prem * 255.0, dtype=np.float32)
         self._marker_alpha = np.ascontiguousarray(cov, dtype=np.float32)
         c = (n - 1) / 2.0

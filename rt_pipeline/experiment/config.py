@@ -187,7 +187,7 @@ class RealtimeConfig:
     not permit it the loops say so in one line and run normally."""
 
     fifo_priority: int = _f(50, lo=0, hi=99)
-    camera_fifo_priority: int = _f(0, lo=0, hi=99, doc="SCHED_FIFO for the camera loop (0: off; 40 measured worse)")
+    camera_fifo_priority: int = _f(0, lo=0, hi=99, doc="SCHED_FIFO for the camera loop (0: off)")
     hang_timeout_s: float = _f(0.35, lo=0.05, hi=60.0,
                                doc="a running process whose health (10 Hz) is older than this is hung (SIGSTOP)")
     peer_stale_s: float = _f(0.5, lo=0.05, hi=60.0,

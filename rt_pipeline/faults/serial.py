@@ -1,4 +1,4 @@
-"""Serial fault injection: the pyserial URL ``faulty://<inner URL>?<options>`` (issue 8).
+"""Serial fault injection: the pyserial URL ``faulty://<inner URL>?<options>``.
 
 ``serial.serial_for_url("faulty:///dev/pts/3?seed=1&bitflip=0.01&truncate=0.01")`` opens the inner port (a tty
 path, ``loop://``, ``socket://host:port``, even another ``faulty://``) and injects faults into the velocity

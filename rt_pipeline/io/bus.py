@@ -1,4 +1,4 @@
-"""The zenoh bus (DESIGN.md section 4, measured_here.md).
+"""The zenoh bus: sessions on explicit loopback endpoints, per-stream QoS, subscribers that never block zenoh.
 
 Sessions are built from a ``BusConfig``: peer mode, listeners and connections on explicit tcp/127.0.0.1
 endpoints, multicast scouting off. zenoh's own default multicasts scouting packets to 224.0.0.224 on the

@@ -1,4 +1,4 @@
-"""Frame sources for the workstation, chosen by URL (DESIGN.md section 4: swapping hardware is a URL change).
+"""Frame sources for the workstation, chosen by URL (swapping in a real camera is a URL change, docs/HARDWARE.md).
 
     opencv:0                     camera 0 through cv2.VideoCapture (the real mvBlueFox or any webcam)
     opencv:/path/video.avi       a video file; any other cv2.VideoCapture-able URL works too

@@ -1,12 +1,12 @@
 """A chunked MCAP writer for a recording's traffic: tens of thousands of small messages and a few hundred camera
 frames a run (MCAP format version 0, https://mcap.dev/spec).
 
-Why not the ``mcap`` library's ``Writer``: it builds a record object and several Python calls per message, about
-8 us each here, and compresses every chunk alike. A lockstep run records 43 000 messages while it shares the two
-cores with the simulation, so what the writer spends is taken from the run. This writer packs a message with one
-``struct`` call into its chunk's buffer (1-1.5 us here), and each channel says whether its chunks are
-compressed: zstd (level 1) for the small JSON messages, stored for camera frames, whose sensor noise leaves
-zstd 16 % of their size for 3 ms of CPU a megabyte (0.25 s a run, on the core the run shares). Reading stays
+Why not the ``mcap`` library's ``Writer``: it builds a record object and makes several Python calls per message,
+and compresses every chunk alike. A lockstep run records tens of thousands of messages while it shares the cores
+with the simulation, so what the writer spends is taken from the run. This writer packs a message with one
+``struct`` call into its chunk's buffer, and each channel says whether its chunks are compressed: zstd (level 1)
+for the small JSON messages, stored for camera frames, whose sensor noise leaves zstd little to gain for its CPU
+(``benchmarks/bench_recorder.py`` times both writers on a run's messages). Reading stays
 with the ``mcap`` library; the tests read this writer's files with both of its readers, CRCs checked, beside the
 same messages written by its ``Writer``.
 

@@ -1,4 +1,4 @@
-"""User/password authentication and access control for the zenoh bus (issue 8, item 6).
+"""User/password authentication and access control for the zenoh bus.
 
 The secured bus is a star: one zenoh **router** listens on the hub endpoint (loopback by default) and holds the
 user-password dictionary and the access-control list; every process (the three devices, the workstation, the

@@ -1,4 +1,4 @@
-"""The serial velocity link: pyserial on both ends, opened by URL (DESIGN.md section 4).
+"""The serial velocity link: pyserial on both ends, opened by URL (docs/WIRE.md, docs/HARDWARE.md).
 
 - ``PtyPair``: two pseudo-terminals in raw mode joined by a relay thread, as ``socat pty,raw pty,raw`` makes,
   so both ends are real tty paths any serial tool can open. Optional symlinks give the ends stable names

@@ -1,4 +1,4 @@
-"""Clocks: the real monotonic clock and a simulated one, behind one interface (DESIGN.md section 3).
+"""Clocks: the real monotonic clock and a simulated one, behind one interface (the two runtimes).
 
 ``RealClock.sleep_until`` sleeps to an absolute CLOCK_MONOTONIC deadline with clock_nanosleep(TIMER_ABSTIME)
 (libc, through ctypes), so a late wake-up never shifts the following deadlines; where libc is not reachable it

@@ -4,7 +4,7 @@ Components talk through ``MemoryBus``, which offers the same calls as ``rt_pipel
 ``put(bytes)``, ring and FIFO subscribers with ``try_recv()`` returning samples whose ``payload.to_bytes()``
 gives the message), and through ``MemorySerialLink``, a serial line with the wire time of its baud rate.
 Messages are the same encoded bytes as in the real-time runtime. Nothing depends on the wall clock or on
-thread timing, so a run is exactly repeatable for a seed (DESIGN.md section 3).
+thread timing, so a run is exactly repeatable for a seed.
 
 A component is any object with ``name``, ``period_ns`` and ``step(t_ns)``; the runtime calls ``step`` at
 ``t = k * period_ns`` (k = 0, 1, ...) for every component due, in the order the components were given.

@@ -1,12 +1,12 @@
-"""A periodic loop on absolute monotonic deadlines (DESIGN.md section 3, measured_here.md).
+"""A periodic loop on absolute monotonic deadlines, for the real-time runtime's 1 kHz and 30 Hz loops.
 
 Deadlines sit on the grid ``t0 + k * period``. Each tick sleeps to its deadline (clock_nanosleep with
 TIMER_ABSTIME), optionally wakes ``spin_ns`` early and spins the rest (worth it only under SCHED_FIFO: without
 it spinning is the worst choice on contended cores), runs the step, and moves to the next deadline. After a
 stall it skips the periods it missed and counts them, so it keeps its phase and never runs a catch-up burst.
 
-Thread set-up (``configure_current_thread``): timer slack 1 ns with prctl (the default 50 us slack is most of
-a plain sleep's lateness here), SCHED_FIFO and CPU affinity when asked and permitted; what could not be done
+Thread set-up (``configure_current_thread``): timer slack 1 ns with prctl (the kernel's default slack of 50 us is
+added to every plain sleep), SCHED_FIFO and CPU affinity when asked and permitted; what could not be done
 is returned as one-line notes for the process to print.
 """
 
@@ -94,9 +94,9 @@ def freeze_heap() -> None:
     """Collect once, then move every object alive now out of the collector's reach (``gc.freeze``).
 
     A real-time process calls this when its set-up is done, before its loop. After importing numpy, OpenCV,
-    zenoh and numba a process holds about 120 000 objects that the cyclic collector would scan in each full
-    collection: 34 ms measured here, that is 34 missed periods of a 1 kHz loop, a few times a minute. Objects
-    made later are still collected as usual."""
+    zenoh and numba a process holds over a hundred thousand objects that the cyclic collector would scan in each
+    full collection: tens of milliseconds, that is tens of missed periods of a 1 kHz loop, a few times a minute.
+    Objects made later are still collected as usual."""
     gc.collect()
     gc.freeze()
 

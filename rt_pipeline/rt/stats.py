@@ -82,7 +82,7 @@ class Histogram:
 
 @dataclass
 class LoopStats:
-    """What a periodic loop measures about itself (DESIGN.md section 3; issue: loop statistics)."""
+    """What a periodic loop measures about itself: ticks, missed periods, overruns, wake-up lateness and compute."""
 
     ticks: int = 0
     missed: int = 0  # periods skipped after a stall (never run as a catch-up burst)

@@ -1,4 +1,4 @@
-"""Serial frame for camera velocities, PUMA workstation -> main workstation (DESIGN.md section 4).
+"""Serial frame for camera velocities, PUMA workstation -> main workstation (docs/WIRE.md).
 
 Layout of one frame on the wire::
 

@@ -1,4 +1,4 @@
-"""Security of the zenoh bus (issue 8 item 6), with real zenoh sessions on 127.0.0.1.
+"""Security of the zenoh bus, with real zenoh sessions on 127.0.0.1.
 
 1. Every kind of session the project opens (Bus, DeviceSession, the side publisher of ``rtp bench``, the
    publisher script of benchmarks/bench_links.py, the secured router and clients) listens on 127.0.0.1 only

@@ -23,8 +23,8 @@ the LMI, affine in (N, K) for fixed P, holds at u. Hence, with V = e^T P e:
 
 (quadratic stability: one P for all vertices, so V' never involves u'), whenever ||f_bar(x_hat) - f_bar(x)|| <=
 beta ||e|| (Eq. 3-3). The identities of Eq. 3-8/3-9 hold at every u (they are affine in lambda for constant M), so
-the error dynamics stay e' = -K(u) C e + M (f(x_hat) - f(x)): A still cancels (DESIGN.md section 5). The
-vertex gains must be evaluated at the velocity the plant has (``ScheduledObserver`` does it at every RK4 stage
+the error dynamics stay e' = -K(u) C e + M (f(x_hat) - f(x)): A still cancels (``uio_matrices``). The
+vertex gains must be evaluated at the velocity the plant has (``ScheduledGains`` does it at every RK4 stage
 from the measured twist); an error in the measured twist shifts K(u) against the plant's weights, a perturbation
 the certificate does not cover. With ``common_gain=True`` K does not depend on u and that caveat disappears.
 

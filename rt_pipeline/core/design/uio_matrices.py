@@ -11,9 +11,9 @@ gives::
 and the observer of Eq. 3-5 is exact (its error obeys Eq. 3-11) when ``M D = 0`` (Eq. 3-9) and
 ``N M + L C - M A = 0`` (Eq. 3-8). Both hold by construction; ``check_identities`` measures them.
 
-The trap (DESIGN.md section 5): the error dynamics are ``e' = -K C e + M (f(x_hat) - f(x))``: ``A`` cancels, so
-the depth converges at the rate the true velocities give (about ``Y32 * v_cy`` for D = e1), whatever ``A`` the
-design assumed. Pure numpy; no I/O.
+The trap in the thesis's A (docs/ARCHITECTURE.md): the error dynamics are ``e' = -K C e + M (f(x_hat) - f(x))``:
+``A`` cancels, so the depth converges at the rate the true velocities give (about ``Y32 * v_cy`` for D = e1),
+whatever ``A`` the design assumed. Pure numpy; no I/O.
 """
 
 from __future__ import annotations
@@ -191,7 +191,7 @@ def nominal_A(v_c: ArrayLike, omega: ArrayLike) -> Array:
     """A = [[0, wz, -vcx], [-wz, 0, -vcy], [0, 0, 0]] (Chapter 6), the linearisation of f + g at x3 -> 0.
 
     Built from the experiment's nominal camera velocities, this A makes the LMI's N = MA - KC match the real
-    error dynamics (DESIGN.md section 5).
+    error dynamics, in which A cancels (module docstring).
     """
     vx, vy, _ = np.asarray(v_c, dtype=float)
     _, _, wz = np.asarray(omega, dtype=float)
@@ -209,7 +209,7 @@ def omega_jacobian(y: ArrayLike, u: ArrayLike) -> Array:
 class NoiseResponse:
     """What the observer does near an operating point (x, u), from its linearisation.
 
-    ``error_rates``: eigenvalues of the real error dynamics -K C + M df/dx (DESIGN.md section 5: A cancels),
+    ``error_rates``: eigenvalues of the real error dynamics -K C + M df/dx (A cancels),
     to set beside eig(N), the rates the design assumed. ``immediate`` and ``steady``: the change of x_hat per
     pixel of measurement error in u (column 0) and v (column 1), at once (x_hat = z - E y) and after the
     observer has settled on a constant error. ``depth_*_m``: the same in metres of depth at the point.

@@ -1,7 +1,7 @@
 """Closed-form relative motion of a camera and a point, for checking the observer without any hardware.
 
 World frame F (z up, table plane z = 0); camera frame C (z along the optical axis). The camera moves with the
-twist u = [v_c, omega] expressed in C (DESIGN.md section 5); for a constant twist its pose has the closed form
+twist u = [v_c, omega] expressed in C (Eq. 2-3); for a constant twist its pose has the closed form
 
     R(t) = R0 exp(t [omega]x),      c(t) = c0 + R0 J(t) v_c,
     J(t) = int_0^t exp(s [omega]x) ds = t I + (1 - cos th)/w^2 [omega]x + (t - sin th / w)/w^2 [omega]x^2,

@@ -7,7 +7,7 @@ Model: Eq. 2-12 with the object-velocity terms of Eq. 3-22 (``perspective.state_
     x2' = (x2 vz - vy) x3 + wx + x2^2 wx - x1 x2 wy - x1 wz + (vpy - x2 vpz) x3
     x3' = vz x3^2 + (x2 wx - x1 wy) x3 - vpz x3^2
 
-with u = [v_c, omega] the camera's twist relative to the world in the camera frame (DESIGN.md section 5), as the
+with u = [v_c, omega] the camera's twist relative to the world in the camera frame (Eq. 2-3), as the
 UIO gets it. ``target_model="static"``: v_p = 0 (3 states, Experiment I). ``"random_walk"``: v_p, the target's
 velocity in the camera frame, is appended to the state (6 states) and driven by white noise of spectral density
 ``q_target`` (m^2/s^3 per axis): v_p' = w_target, or v_p' = -omega x v_p + w_target with

@@ -89,8 +89,8 @@ def decoupled_channels(D: ArrayLike) -> tuple[int, int]:
 
 
 def riccati_matrices(D: ArrayLike, k_i: float = 0.0, k_3: float = 0.0, k_j: float = 30.0) -> ObserverMatrices:
-    """Eq. 3-6 with A = 0 (it cancels, DESIGN.md section 5), Y = 0 and K[i][i] = k_i, K[2][i] = k_3, K[j][j] =
-    k_j (z_j starts at 0 and stays there; k_j only makes N Hurwitz in that direction)."""
+    """Eq. 3-6 with A = 0 (it cancels from the error dynamics, ``uio_matrices``), Y = 0 and K[i][i] = k_i,
+    K[2][i] = k_3, K[j][j] = k_j (z_j starts at 0 and stays there; k_j only makes N Hurwitz in that direction)."""
     i, j = decoupled_channels(D)
     K = np.zeros((3, 2))
     K[i, i], K[2, i], K[j, j] = k_i, k_3, k_j

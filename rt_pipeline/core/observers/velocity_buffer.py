@@ -1,7 +1,7 @@
 """Camera velocities at any time: the 30 Hz serial samples interpolated to the observer's substep times.
 
 Frames and velocity samples come from different clocks' ticks (the camera's exposures, the PUMA's encoder
-samples); DESIGN.md section 6 asks for the velocity at the frame's exposure time. ``VelocityBuffer`` keeps the
+samples); the observer needs the velocity at the frame's exposure time. ``VelocityBuffer`` keeps the
 last samples in time order and returns u(t) by linear interpolation between the two samples around t; before
 the first sample it holds the first, after the last it holds the last (no extrapolation of a measured signal),
 and ``age_ns(t)`` says how old the newest sample at or before t is (staleness). Pure; no I/O, no clock.

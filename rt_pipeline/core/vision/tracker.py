@@ -13,9 +13,10 @@ KLT for what it is good at, the frame-to-frame prediction, and anchors every fra
    |p - KLT_back(KLT_fwd(p))| must stay below ``fb_threshold_px``.
 3. Re-anchoring and appearance check, every frame: cv2.cornerSubPix on the marker's central X-corner (its saddle
    point is a projective invariant), then a Gauss-Newton fit of the marker's centre of point symmetry
-   (``refinement = "symmetry"``, the default: it uses every edge of the marker and samples mirrored sub-pixel
-   phases, so it has neither pixel-locking bias nor drift; about 0.015 px RMS on the emulated frames against
-   0.09 px for cornerSubPix alone, ``refinement = "corner"``). Then the masked NCC of the template at that point
+   (``refinement = "symmetry"``, this class's default: it uses every edge of the marker and samples mirrored
+   sub-pixel phases, so it has neither pixel-locking bias nor drift, and is several times finer than
+   cornerSubPix alone, ``refinement = "corner"``, which the experiment configs use as the thesis's OpenCV
+   pipeline did; ``benchmarks/bench_vision.py`` measures both). Then the masked NCC of the template at that point
    (``appearance``), the marker's contrast (quiet zone minus black disc, in DN) and the X-corner score (the
    second circular harmonic of the intensity on a small ellipse around the centre, about 1 for the X, about 0
    for a plain disc or blob). A plain corner, a disc without the X, a bare checker corner or a texture blob fails
