@@ -5,7 +5,8 @@
     opencv:rtsp://host/stream    (e.g. a network stream)
     folder:/path/to/images       sorted image files (png, jpg, bmp, tif, pgm, ppm); an optional timestamps CSV
                                  (``folder:/path?timestamps=/path/times.csv``, else ``timestamps.csv`` in the folder)
-    zenoh:rtp/camera/frame       the emulated camera on the bus (registered; not implemented here yet)
+    zenoh:rtp/camera/frame       any publisher of frames on the bus (the emulated camera; the workstation itself
+                                 subscribes directly, with a callback that stamps each arrival)
 
 ``open_frame_source(url)`` returns an opened `FrameSource`. ``read(timeout_s)`` returns a `FrameRecord` or None;
 None means no frame this time (end of stream, a failed read, an unreadable file) and is counted, never raised,
@@ -41,7 +42,7 @@ from numpy.typing import NDArray
 
 from rt_pipeline.errors import FrameSourceError, WireError
 from rt_pipeline.io.bus import Bus, BusConfig
-from rt_pipeline.wire.messages import FrameHeader, decode
+from rt_pipeline.wire.messages import FrameHeader, decode_frame
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".pnm", ".webp")
 
@@ -319,12 +320,10 @@ class ZenohFrameSource(FrameSource):
             if sample is not None:
                 data = sample.payload.to_bytes()
                 try:
-                    header = decode(data)
+                    header = decode_frame(data)
                 except WireError:
-                    header = None
-                if not isinstance(header, FrameHeader) or len(data) - FrameHeader.SIZE != header.stride * header.height:
                     self.bad_messages += 1
-                    raise ValueError("a message on the frame key is not a valid frame")
+                    raise ValueError("a message on the frame key is not a valid frame") from None
                 pixels = np.frombuffer(data, np.uint8, offset=FrameHeader.SIZE).reshape(header.height, header.stride)
                 return FrameRecord(pixels[:, : header.width], self._clock_ns(), header.seq, header.sample_time_ns)
             if deadline is not None and time.monotonic() >= deadline:

@@ -24,7 +24,7 @@ from rt_pipeline.errors import WireError
 from rt_pipeline.experiment.config import ExperimentConfig
 from rt_pipeline.io.frames import open_frame_source
 from rt_pipeline.wire import keys
-from rt_pipeline.wire.messages import FrameHeader, decode
+from rt_pipeline.wire.messages import FrameHeader, decode_frame
 from rt_pipeline.wire.velocity_frame import Decoder
 
 
@@ -38,10 +38,8 @@ class FrameRecord:
 def frame_record(data: bytes, receive_ns: int) -> FrameRecord | None:
     """A frame message (header + pixels) as a record, or None when it is not a well-formed frame."""
     try:
-        header = decode(data)
+        header = decode_frame(data)
     except WireError:
-        return None
-    if not isinstance(header, FrameHeader) or len(data) - FrameHeader.SIZE != header.stride * header.height:
         return None
     pixels = np.frombuffer(data, np.uint8, offset=FrameHeader.SIZE).reshape(header.height, header.stride)
     return FrameRecord(header, pixels[:, : header.width], receive_ns)

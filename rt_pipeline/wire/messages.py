@@ -297,6 +297,18 @@ def robot_state_values(data: bytes) -> tuple[int, int, tuple[float, ...], tuple[
     raise WireError("not a RobotState")
 
 
+def decode_frame(data: bytes) -> FrameHeader:
+    """The header of a frame message whose pixels (``stride x height`` bytes at ``FrameHeader.SIZE``) fill the
+    rest of the payload exactly; ``WireError`` for anything else."""
+    header = decode(data)
+    if not isinstance(header, FrameHeader):
+        raise WireError(f"message type {type(header).__name__}, expected a FrameHeader")
+    if len(data) - FrameHeader.SIZE != header.stride * header.height:
+        raise WireError(f"a {header.width}x{header.height} frame (stride {header.stride}) with "
+                        f"{len(data) - FrameHeader.SIZE} bytes of pixels")
+    return header
+
+
 def decode(data: bytes) -> Message:
     """Decode any message; for a frame, only the header (the pixels follow at ``FrameHeader.SIZE``)."""
     kind, seq, t = peek_header(data)

@@ -19,6 +19,7 @@ from rt_pipeline.wire.messages import (
     RobotState,
     WorkstationStatus,
     decode,
+    decode_frame,
     encode_robot_state,
     peek_header,
     robot_state_time,
@@ -86,6 +87,15 @@ def test_frame_pixels_follow_the_header() -> None:
     assert len(header.encode()) == FrameHeader.SIZE
     assert decode(payload) == header
     assert len(payload) - FrameHeader.SIZE == 640 * 480
+
+
+def test_a_frame_is_its_header_and_exactly_its_pixels() -> None:
+    header = FrameHeader(7, 123, 4, 3, 5, FrameHeader.GREY8, 8_000_000)
+    assert decode_frame(header.encode() + bytes(15)) == header
+    for bad in (header.encode() + bytes(14), header.encode() + bytes(16),
+                CameraVelocity(1, 5, (0.0,) * 3, (0.0,) * 3).encode()):
+        with pytest.raises(WireError):
+            decode_frame(bad)
 
 
 def test_keys() -> None:
