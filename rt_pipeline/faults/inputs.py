@@ -19,12 +19,11 @@ import numpy as np
 from rt_pipeline.wire.fault_schedule import FRAME_KINDS, VELOCITY_KINDS, Fault, active_kind
 
 
-class FaultyVelocities:
-    """Drops the velocity samples whose sample time falls in a "velocity_dropout" window."""
+class _ScheduledInputs:
+    """An input wrapped by the faults of a plan, in experiment time: sample time minus ``epoch_ns``."""
 
     def __init__(self, inner, plan: tuple[Fault, ...], epoch_ns: int) -> None:
         self.inner = inner
-        self.decoder = inner.decoder
         self.plan = plan
         self.epoch_ns = epoch_ns
         self.injected: Counter[str] = Counter()
@@ -33,33 +32,34 @@ class FaultyVelocities:
         """The run starts: the schedule's t = 0 is ``t0_ns``."""
         self.epoch_ns = t0_ns
 
+    def _active(self, sample_time_ns: int, kinds: tuple[str, ...]) -> str | None:
+        return active_kind(self.plan, (sample_time_ns - self.epoch_ns) / 1e9, kinds)
+
+
+class FaultyVelocities(_ScheduledInputs):
+    """Drops the velocity samples whose sample time falls in a "velocity_dropout" window."""
+
+    def __init__(self, inner, plan: tuple[Fault, ...], epoch_ns: int) -> None:
+        super().__init__(inner, plan, epoch_ns)
+        self.decoder = inner.decoder
+
     def poll(self) -> list:
         out = []
         for sample, received in self.inner.poll():
-            if active_kind(self.plan, (sample.sample_time_ns - self.epoch_ns) / 1e9, VELOCITY_KINDS):
+            if self._active(sample.sample_time_ns, VELOCITY_KINDS):
                 self.injected["velocity_dropout"] += 1
                 continue
             out.append((sample, received))
         return out
 
 
-class FaultyFrames:
+class FaultyFrames(_ScheduledInputs):
     """Alters or drops the frames whose exposure time falls in a camera fault's window."""
-
-    def __init__(self, inner, plan: tuple[Fault, ...], epoch_ns: int) -> None:
-        self.inner = inner
-        self.plan = plan
-        self.epoch_ns = epoch_ns
-        self.injected: Counter[str] = Counter()
-
-    def start(self, t0_ns: int) -> None:
-        """The run starts: the schedule's t = 0 is ``t0_ns``."""
-        self.epoch_ns = t0_ns
 
     def poll(self) -> list:
         out = []
         for record in self.inner.poll():
-            kind = active_kind(self.plan, (record.header.sample_time_ns - self.epoch_ns) / 1e9, FRAME_KINDS)
+            kind = self._active(record.header.sample_time_ns, FRAME_KINDS)
             if kind is None:
                 out.append(record)
                 continue
