@@ -16,13 +16,18 @@ import sys
 import time
 from pathlib import Path
 
+from rich.console import Console
+from rich.table import Table
+
+from rt_pipeline.core.design.lmi import DesignOptions, design_gains
+from rt_pipeline.experiment.config import load_config
+from rt_pipeline.experiment.estimators import make_estimator
+from rt_pipeline.experiment.gains import choose_A
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def bench_observer_step(repeat: int) -> dict:
-    from rt_pipeline.experiment.config import load_config
-    from rt_pipeline.experiment.estimators import make_estimator
-
     cfg = load_config("exp1_set1")
     observer = make_estimator(cfg, "lmi")
     observer.reset(0.0, (0.05, 0.1), 1.0 / 1.4)
@@ -45,10 +50,6 @@ def bench_observer_step(repeat: int) -> dict:
 
 
 def bench_design(repeat: int) -> dict:
-    from rt_pipeline.core.design.lmi import DesignOptions, design_gains
-    from rt_pipeline.experiment.config import load_config
-    from rt_pipeline.experiment.gains import choose_A
-
     cfg = load_config("exp1_set1")
     A, D = choose_A(cfg), cfg.observer.D
     first_start = time.perf_counter()
@@ -83,12 +84,9 @@ def main() -> int:
     parser.add_argument("--json", metavar="PATH")
     args = parser.parse_args()
     results: dict = {}
-    import cvxpy  # noqa: F401  - "after imports": the import itself is not part of a design
     results.update(bench_design(max(args.repeat // 5, 5)))  # first: its first call is the cold one
     results.update(bench_observer_step(max(args.repeat, 20)))
     results.update(bench_command(5))
-    from rich.console import Console
-    from rich.table import Table
 
     table = Table(title="rt_pipeline core benchmarks (median)")
     table.add_column("measure")

@@ -22,6 +22,7 @@ import subprocess
 import sys
 import threading
 import time
+import tty
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +30,7 @@ import numpy as np
 from rt_pipeline.io.bus import Bus, BusConfig, free_tcp_port
 from rt_pipeline.io.serial_link import SerialReader
 from rt_pipeline.rt.periodic import LoopOptions, PeriodicLoop, configure_current_thread
+from rt_pipeline.wire.messages import peek_header
 from rt_pipeline.wire.velocity_frame import wire_time_ns
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -121,8 +123,6 @@ for i in range(int(sys.argv[2])):
 
 def bare_pty_latency(count: int, rate_hz: float) -> dict:
     """The bare baseline: one raw pty, a writer process on its slave, a blocking os.read on the master here."""
-    import tty
-
     master, slave = os.openpty()
     tty.setraw(slave)
     path = os.ttyname(slave)
@@ -196,8 +196,6 @@ def zenoh_latency(size: int, count: int, rate_hz: float) -> dict:
         ours: list[float] = []
 
         def drain() -> None:
-            from rt_pipeline.wire.messages import peek_header
-
             while len(ours) < count:
                 try:
                     sample = sub.recv()

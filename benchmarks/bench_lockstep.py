@@ -15,19 +15,15 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import tempfile
 import time
 import timeit
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from hw_emulators.models.puma560 import DOWNWARD_START_Q, Puma560Dynamics  # noqa: E402
-from rt_pipeline.experiment.config import list_experiments, load_config  # noqa: E402
-from rt_pipeline.experiment.estimators import make_estimator  # noqa: E402
-from rt_pipeline.launch.lockstep import prepare_lockstep, run_lockstep  # noqa: E402
+from hw_emulators.models.puma560 import DOWNWARD_START_Q, Puma560Dynamics
+from rt_pipeline.experiment.config import list_experiments, load_config
+from rt_pipeline.experiment.estimators import make_estimator
+from rt_pipeline.launch.lockstep import prepare_lockstep, run_lockstep
 
 GOAL_SPEED = 3.0
 

@@ -18,16 +18,15 @@ import gc
 import json
 import math
 import statistics
-import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from hw_emulators.control.pid import PUMA560_PID_GAINS, Puma560JointController  # noqa: E402
-from hw_emulators.models.encoder import BackwardDifferenceVelocity, JointEncoders  # noqa: E402
-from hw_emulators.models.puma560 import DEFAULT_TOOL, DOWNWARD_START_Q, Puma560Plant, camera_state_floats  # noqa: E402
+from hw_emulators.control.camera_motion import plan_camera_motion
+from hw_emulators.control.pid import PUMA560_PID_GAINS, Puma560JointController
+from hw_emulators.control.puma_station import PumaStation, PumaStationConfig
+from hw_emulators.models.encoder import BackwardDifferenceVelocity, JointEncoders
+from hw_emulators.models.puma560 import DEFAULT_TOOL, DOWNWARD_START_Q, Puma560Plant, camera_state_floats, tool_pose
+from rt_pipeline.experiment.config import load_config
 
 DT = 1e-3
 
@@ -81,11 +80,6 @@ def run(ticks: int) -> dict[str, dict]:
 def station_tick(ticks: int) -> dict:
     """``PumaStation.update``, what the 1 kHz loop runs: the plan's sample and the parts above in one compiled
     call, with the two published camera poses; the camera moving as in Experiment I set 1."""
-    from hw_emulators.control.camera_motion import plan_camera_motion
-    from hw_emulators.control.puma_station import PumaStation, PumaStationConfig
-    from hw_emulators.models.puma560 import tool_pose
-    from rt_pipeline.experiment.config import load_config
-
     cfg = load_config("exp1_set1")
     start = tool_pose(DOWNWARD_START_Q, DEFAULT_TOOL)
     plan = plan_camera_motion(cfg.camera_motion.twist, (ticks + 200) * DT, start, DOWNWARD_START_Q, DEFAULT_TOOL)

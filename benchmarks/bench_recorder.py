@@ -15,21 +15,18 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import ClassVar
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from mcap.writer import CompressionType, Writer
 
-from mcap.writer import CompressionType, Writer  # noqa: E402
-
-from rt_pipeline.experiment.config import list_experiments, load_config  # noqa: E402
-from rt_pipeline.io import recorder as recorder_module  # noqa: E402
-from rt_pipeline.io.recorder import FRAME_TOPIC, Recorder  # noqa: E402
-from rt_pipeline.launch.lockstep import prepare_lockstep, run_lockstep  # noqa: E402
+import rt_pipeline.launch.lockstep as launch
+from rt_pipeline.experiment.config import list_experiments, load_config
+from rt_pipeline.io import recorder as recorder_module
+from rt_pipeline.io.recorder import FRAME_TOPIC, Recorder
+from rt_pipeline.launch.lockstep import prepare_lockstep, run_lockstep
 
 
 class _Capture:
@@ -51,8 +48,6 @@ class _Capture:
 
 
 def run_messages(name: str) -> list[tuple[str, bytes, int]]:
-    import rt_pipeline.launch.lockstep as launch
-
     cfg = load_config(name)
     prepare_lockstep(cfg)
     real = launch.RecorderProcess

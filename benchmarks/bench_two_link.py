@@ -15,17 +15,13 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from hw_emulators.control.rise import Encoder, RiseController  # noqa: E402
-from hw_emulators.control.target_trajectory import CirclePath, JointTrajectory  # noqa: E402
-from hw_emulators.control.two_link_station import TwoLinkStation, TwoLinkStationConfig  # noqa: E402
-from hw_emulators.models.two_link import DEFAULT_PARAMETERS, TwoLinkPlant, workspace_centre  # noqa: E402
+from hw_emulators.control.rise import Encoder, RiseController
+from hw_emulators.control.target_trajectory import CirclePath, JointTrajectory
+from hw_emulators.control.two_link_station import TwoLinkStation, TwoLinkStationConfig
+from hw_emulators.models.two_link import DEFAULT_PARAMETERS, TwoLinkPlant, workspace_centre
 
 
 def quantile(samples: list[float], q: float) -> float:

@@ -26,8 +26,10 @@ import numpy as np
 
 from hw_emulators.scene.renderer import MarkerPose, SceneRenderer, SensorModel, pose_matrix
 from rt_pipeline.core.model.synthetic import DOWNWARD
+from rt_pipeline.core.vision.calibration_data import calibrate_from_run
 from rt_pipeline.core.vision.tracker import MarkerTracker, TrackerConfig, TrackQuality
 from rt_pipeline.experiment.config import list_experiments, load_config
+from rt_pipeline.launch.closed_form import make_camera, make_point
 
 FRAME_RATE_HZ = 30.0
 T0_S = 0.01
@@ -104,8 +106,6 @@ def bench_track(repeat: int) -> dict:
 
 # -- accuracy over the thesis sets ------------------------------------------------------------------------
 def run_set(name: str, sensor: SensorModel, **tracker_options) -> dict:
-    from rt_pipeline.launch.closed_form import make_camera, make_point
-
     cfg = load_config(name)
     camera = make_camera(cfg)
     point = make_point(cfg, camera)
@@ -139,8 +139,6 @@ def run_set(name: str, sensor: SensorModel, **tracker_options) -> dict:
 
 
 def bench_accuracy() -> dict:
-    from rt_pipeline.core.vision.calibration_data import calibrate_from_run
-
     rows = {}
     variants = {
         "default": (SensorModel(), {}),

@@ -24,16 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from rt_pipeline.experiment.config import load_config  # noqa: E402
-from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording  # noqa: E402
-from rt_pipeline.launch.lockstep import run_lockstep  # noqa: E402
-from rt_pipeline.study.analysis import analyse, relative_position  # noqa: E402
-from rt_pipeline.study.compare import thesis_kc  # noqa: E402
-from rt_pipeline.study.replay import run_on_recording  # noqa: E402
-from rt_pipeline.study.reproduce import with_duration  # noqa: E402
+from rt_pipeline.experiment.config import load_config
+from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
+from rt_pipeline.launch.lockstep import run_lockstep
+from rt_pipeline.study.analysis import analyse, relative_position
+from rt_pipeline.study.compare import thesis_kc
+from rt_pipeline.study.replay import run_on_recording
+from rt_pipeline.study.reproduce import with_duration
 
 
 def breakdown(position: np.ndarray, truth: np.ndarray, after: np.ndarray) -> dict:

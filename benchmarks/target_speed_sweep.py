@@ -16,19 +16,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from rt_pipeline.errors import EstimatorUnavailableError  # noqa: E402
-from rt_pipeline.experiment.config import load_config  # noqa: E402
-from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording  # noqa: E402
-from rt_pipeline.launch.lockstep import run_lockstep  # noqa: E402
-from rt_pipeline.study.analysis import analyse  # noqa: E402
-from rt_pipeline.study.compare import thesis_kc  # noqa: E402
-from rt_pipeline.study.replay import run_on_recording  # noqa: E402
+from rt_pipeline.errors import EstimatorUnavailableError
+from rt_pipeline.experiment.config import load_config
+from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
+from rt_pipeline.launch.lockstep import run_lockstep
+from rt_pipeline.study.analysis import analyse
+from rt_pipeline.study.compare import thesis_kc
+from rt_pipeline.study.replay import run_on_recording
 
 KINDS = ("lmi", "scheduled", "riccati", "ekf")
 
