@@ -102,8 +102,8 @@ class PumaStation(StationBook):
         a_sent, inv_sent = sent.gain(periods)
         (counts, q_m, qd_m, qd_sent, tau, integral, errors, held, saturated, state, self.lab_pose_quaternion,
          self.true_pose_quaternion) = _station_tick_kernel(
-            plant.q, plant.qd, plant.qdd, control._last, sent._last, control.velocity, sent.velocity, a_control,
-            a_sent, inv_control, inv_sent, tuple(pid.integral), q_d, qd_d, *self._constants)
+            plant.q, plant.qd, plant.qdd, control.last_measured, sent.last_measured, control.velocity, sent.velocity,
+            a_control, a_sent, inv_control, inv_sent, tuple(pid.integral), q_d, qd_d, *self._constants)
         self.encoders.absorb(counts)
         control.absorb(q_m, qd_m)
         sent.absorb(q_m, qd_sent)

@@ -139,6 +139,11 @@ class DifferenceVelocityEstimator:
         self._previous: Vec2 | None = None
         self.updates = 0
 
+    @property
+    def last_measured(self) -> Vec2 | None:
+        """The angles the next difference is taken from (None before the first)."""
+        return self._previous
+
     def update(self, q_measured: Vec2) -> Vec2:
         """Feed the measured angles of this tick; returns the velocity estimate (rad/s)."""
         self.updates += 1

@@ -62,7 +62,7 @@ class TwoLinkStation(StationBook):
         self._catch_up(t)
         plant, controller = self.plant, self.controller
         velocity = controller.velocity_estimator
-        previous, e20 = velocity._previous, controller.e2_0
+        previous, e20 = velocity.last_measured, controller.e2_0
         (q_m, v, rise, state, self.tip_measured, self.tip_true) = _control_tick_kernel(
             q_d[0], q_d[1], qd_d[0], qd_d[1], *plant.q, *plant.qd, previous is not None,
             *(previous or (0.0, 0.0)), *velocity.velocity, e20 is not None, *(e20 or (0.0, 0.0)),

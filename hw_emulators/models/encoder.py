@@ -135,6 +135,11 @@ class BackwardDifferenceVelocity:
         self._scalar = False
         self.updates = 0
 
+    @property
+    def last_measured(self) -> tuple[float, ...] | None:
+        """The measurement the next difference is taken from (None before the first)."""
+        return self._last
+
     def reset(self, q_measured: float | Sequence[float] | None = None,
               velocity: float | Sequence[float] | None = None) -> None:
         if q_measured is None:
