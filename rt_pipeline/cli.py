@@ -308,6 +308,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from rt_pipeline.io.recorder import read_recording
     from rt_pipeline.study.replay import replay
 
+    if args.beta is not None and args.estimator not in ("recorded", "lmi", "scheduled"):
+        raise UserError(f"--beta shapes a design: it needs --estimator lmi or scheduled, not {args.estimator}")
     try:
         rec = read_recording(args.log)
     except OSError as exc:

@@ -70,6 +70,9 @@ def test_replay_reproduces_the_run_exactly(tmp_path: Path) -> None:
         report = json.loads(out.read_text())
         assert report["frames"] == 91 and report["identical"] is identical
         assert report["estimator"] == (extra[1] if extra else "riccati")  # the recorded one: the default
+    bad = subprocess.run([sys.executable, "-m", "rt_pipeline", "replay", str(path), "--estimator", "ekf", "--beta",
+                          "0.01"], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert bad.returncode == 2 and "--beta shapes a design" in bad.stderr and "Traceback" not in bad.stderr
 
 
 @pytest.mark.realtime
