@@ -34,6 +34,8 @@ from rt_pipeline.wire.fault_schedule import SCENE_KINDS, parse_fault_schedule
 from rt_pipeline.wire.messages import FrameHeader, RobotState, decode, robot_state_time
 
 FRAME_RATE_HZ = 30.0
+#: real time: the loop's ticks per frame period (30 Hz: 3 x 11 111 111 ns is the frame period exactly)
+TICKS_PER_FRAME = 3
 
 
 def _quaternion_to_matrix(q: tuple[float, float, float, float]) -> np.ndarray:
@@ -154,7 +156,13 @@ def sensor_model(cam: Mapping, seed: int = 0) -> SensorModel:
 
 
 class CameraDevice:
-    """Renders a frame for each exposure whose poses have arrived; ``step(t_ns)`` at any rate >= 30 Hz."""
+    """Renders a frame for each exposure whose poses have arrived; ``step(t_ns)`` at any rate >= 30 Hz.
+
+    A step renders at most one frame: the newest whose exposure has ended and whose poses are in. A camera that
+    falls behind by more than a frame (a stalled loop, renders slower than the frame rate, poses that arrive in
+    a bunch) drops the older frames still unrendered and counts them (``dropped``): frame numbers skip, and what
+    goes out stays fresh instead of a backlog worked off late in one long tick. A frame whose poses are late
+    waits two frame periods for them, then goes out with the poses there are (``late_poses``)."""
 
     name = "camera"
 
@@ -175,6 +183,7 @@ class CameraDevice:
         self.duration_ns = round(scenario.duration_s * 1e9)
         self.moving = scenario.object_kind != "static"
         self.static_marker = MarkerPose(layout.target_start)
+        self._start_pose = np.asarray(layout.camera_start, dtype=float)
         self.arm_params = setup.two_link
         schedule = parse_fault_schedule(config.get("faults", {}).get("schedule", ""))
         self._out_of_view = [(f.start_s, f.end_s) for f in schedule if f.kind in SCENE_KINDS]
@@ -184,7 +193,9 @@ class CameraDevice:
         self._camera = _History()
         self._target = _History()
         self.next_frame = 0
+        self.last_frame = self.duration_ns // self.frame_period_ns  # the last exposure of the run
         self.rendered = 0
+        self.dropped = 0  # frames never rendered: a newer one was ready first (the camera fell behind)
         self.bad_messages = 0
         self.late_poses = 0  # frames rendered before the poses over their whole exposure had arrived
         self.last_render_ns = 0
@@ -230,27 +241,47 @@ class CameraDevice:
         return np.vstack([base, elbow, np.array(two_link.end_effector_position(q, p))])
 
     # -- the loop ---------------------------------------------------------------------------------
+    def warm_up(self) -> None:
+        """Render one frame of the start pose without sending it (set-up, before the run): the loop's first tick
+        then pays for no one-time cost (buffers, OpenCV's threads, the noise worker)."""
+        self.renderer.render(0, self._start_pose, self.static_marker, None, seq=0)
+
+    def idle(self) -> None:
+        """Take in the poses that have arrived (while the loop has not started): the first tick finds a short
+        queue instead of the whole pre-roll's."""
+        self._drain()
+
     def step(self, t_ns: int) -> None:
-        """Render every frame whose exposure has ended by experiment time t_ns (poses permitting)."""
+        """Render the newest frame whose exposure has ended by experiment time t_ns and whose poses are in (or
+        have been waited for two frame periods); drop and count the older ones not rendered (class docstring)."""
+        fp = self.frame_period_ns
         half = round(self.sensor.exposure_s * 1e9 / 2)
-        if t_ns < self.next_frame * self.frame_period_ns + half:
+        if t_ns < self.next_frame * fp + half or self.next_frame > self.last_frame:
             return  # nothing due: the truth samples wait in their queues (a frame period holds ~70 of them)
         self._drain()
-        while True:
-            mid = self.next_frame * self.frame_period_ns
-            if mid > self.duration_ns or t_ns < mid + half or self._camera.newest_ns is None:
+        if self._camera.newest_ns is None:
+            return
+        due = min((t_ns - half) // fp, self.last_frame)  # the newest exposure that has ended
+        if self.pose_wait_s > 0.0 and self._posed_frame(half) < due:
+            self._wait_for_poses(self.epoch_ns + due * fp + half)
+        k = min(due, self._posed_frame(half))
+        if k < self.next_frame:  # no due frame has its poses: wait, up to two frame periods
+            k = min(due, (t_ns - half - 2 * fp) // fp)
+            if k < self.next_frame:
                 return
-            if self._camera.newest_ns < self.epoch_ns + mid + half and self.pose_wait_s > 0.0:
-                self._wait_for_poses(self.epoch_ns + mid + half)
-            if self._camera.newest_ns < self.epoch_ns + mid + half:
-                if t_ns < mid + half + 2 * self.frame_period_ns:
-                    return  # wait for the poses a little longer
-                self.late_poses += 1
-            self._render(self.epoch_ns + mid)
+            self.late_poses += 1
+        self.dropped += k - self.next_frame
+        self.next_frame = k
+        self._render(self.epoch_ns + k * fp)
+
+    def _posed_frame(self, half_ns: int) -> int:
+        """The newest frame whose poses over its whole exposure have arrived (-1 for none yet)."""
+        newest = self._camera.newest_ns
+        return -1 if newest is None else (newest - self.epoch_ns - half_ns) // self.frame_period_ns
 
     def finish(self) -> None:
-        """The loop has ended: render every frame of the run not yet rendered (a host too slow for 30 Hz leaves
-        a backlog; the frames are late, not lost)."""
+        """The loop has ended: render the run's last frame if it is not out yet (poses permitting, as in
+        ``step``); frames still unrendered before it are dropped and counted, not worked off."""
         self.step(self.duration_ns + 3 * self.frame_period_ns)
 
     def _wait_for_poses(self, needed_ns: int) -> None:
@@ -278,7 +309,8 @@ class CameraDevice:
         self.rendered += 1
 
     def stats(self) -> dict:
-        return {"render_us": self.render_us.percentiles(), "rendered": self.rendered, "late_poses": self.late_poses}
+        return {"render_us": self.render_us.percentiles(), "rendered": self.rendered, "dropped": self.dropped,
+                "late_poses": self.late_poses}
 
 
 def lockstep_component(config: Mapping, bus, serial_link=None, seed: int = 0, cache: dict | None = None
@@ -291,13 +323,14 @@ def main(argv: list[str] | None = None) -> int:
     config = read_config(args.config)
     session = DeviceSession(tuple(args.connect))
     try:
-        # in real time the loop wakes at the frame rate, just after each exposure has ended
+        # in real time the loop wakes three times a frame, one of them just after each exposure has ended: a frame
+        # that falls due during a slow one is rendered a third of a frame later, not dropped with its period
         device = CameraDevice(config, session, seed=args.seed)
-        period = device.frame_period_ns
-        device.period_ns = period
+        device.period_ns = device.frame_period_ns // TICKS_PER_FRAME
         # wake just after the exposure ends, then wait (briefly) for the pose at its end to arrive
         device.start_time_ns = round(device.sensor.exposure_s * 1e9 / 2) + 300_000
         device.pose_wait_s = 0.010
+        device.warm_up()
         return run_realtime(device, session, args.fifo, trim_memory_every_s=1.0)  # RSS = what is in use
     finally:
         session.close()

@@ -8,8 +8,11 @@ process:
 1. build the component from the resolved config (JSON from the launcher), join the bus;
 2. publish ``Health(state=READY)`` on ``rtp/<name>/health`` until the launcher's start command arrives on
    ``rtp/launcher/control`` with the run's ``t0_ns`` (CLOCK_MONOTONIC of the experiment's t = 0);
-3. step on absolute deadlines ``t0 + k period`` (``PeriodicLoop``: missed periods are skipped and counted),
-   publish loop health at 10 Hz, stop at the component's end time or on a stop command, exit 0.
+3. step on absolute deadlines ``t0 + k period`` (``PeriodicLoop``: missed periods are skipped and counted,
+   never worked off in a burst), stop at the component's end time or on a stop command, exit 0.
+
+From the start command on, health goes out at 10 Hz from a thread of its own (``HealthReporter``), which also
+reads the launcher's commands: a long tick delays the loop's tick count, never the health itself.
 """
 
 from __future__ import annotations
@@ -24,13 +27,14 @@ from pathlib import Path
 from typing import Protocol
 
 from rt_pipeline.rt.clock import RealClock
-from rt_pipeline.rt.handshake import CONTROL_KEY, poll_control, wait_for_start
+from rt_pipeline.rt.handshake import CONTROL_KEY, wait_for_start
 from rt_pipeline.rt.periodic import (
+    HEALTH_PERIOD_NS,
+    HealthReporter,
     LoopOptions,
     PeriodicLoop,
     configure_current_thread,
     freeze_heap,
-    health_message,
     raise_helper_threads,
     release_free_memory,
 )
@@ -40,6 +44,13 @@ from rt_pipeline.wire.messages import ProcessState
 
 
 class DeviceComponent(Protocol):
+    """A device as ``run_realtime`` drives it. Optional members: ``epoch_ns`` (set to t0 before the loop),
+    ``idle()`` (every 50 ms while the loop has not started: the camera takes in its poses),
+    ``begin_controlled_stop(t_ns)`` (the robots), ``finish()`` (after a loop that ran to its end), ``stats()``
+    (added to the final statistics line), and ``dropped``: the work items the component dropped because it fell
+    behind (the camera's frames, one per period); where it counts them they are what the process reports as
+    missed, otherwise the loop's skipped periods are."""
+
     name: str
     period_ns: int
     start_time_ns: int
@@ -83,69 +94,102 @@ def run_realtime(component: DeviceComponent, session, fifo_priority: int | None 
     t0_ns = wait_for_start(health, control, lambda: stop["flag"], clock.now_ns)
     if t0_ns is None:
         return 0
-    seq = 1
     component.epoch_ns = t0_ns  # messages carry CLOCK_MONOTONIC: epoch + experiment time
+    loop = PeriodicLoop(LoopOptions(period_ns=component.period_ns), clock, start_ns=t0_ns + component.start_time_ns)
+    reporter = HealthReporter(health, control, loop.stats, missed=missed_count(component, loop.stats)).start()
+
+    def stopping() -> bool:
+        return stop["flag"] or reporter.stop_requested
+
+    try:
+        _configure_threads(component.name, fifo_priority)  # after the reporter starts: it is raised as well
+        _wait_until(clock, loop.next_deadline_ns - component.period_ns, stopping,  # READY until the loop starts
+                    getattr(component, "idle", None))
+        reporter.state = ProcessState.RUNNING
+        step = _loop_step(component, loop, reporter, t0_ns, extra_step, peer_stale_s, trim_memory_every_s)
+        end_ns = t0_ns + component.end_time_ns
+        loop.run(step, lambda: stopping() or loop.next_deadline_ns > end_ns)
+        if not stopping() and hasattr(component, "finish"):
+            component.finish()  # the loop ran to its end: what is still due (at most one camera frame)
+    finally:
+        reporter.refresh()
+        reporter.close(ProcessState.STOPPING)
+    time.sleep(0.05)  # let the last messages leave
+    print(device_stats_line(component, loop.stats), file=sys.stderr, flush=True)
+    return 0
+
+
+def missed_count(component: DeviceComponent, stats: LoopStats) -> Callable[[], int]:
+    """What the process reports as missed: the component's ``dropped`` where it counts them, else the loop's
+    skipped periods (``DeviceComponent``)."""
+    if hasattr(component, "dropped"):
+        return lambda: component.dropped
+    return lambda: stats.missed
+
+
+def _configure_threads(name: str, fifo_priority: int | None) -> None:
+    """SCHED_FIFO and timer slack for the calling (loop) thread, the helper threads one priority below; notes on
+    stderr for what was not permitted."""
     notes = configure_current_thread(LoopOptions(sched_fifo_priority=fifo_priority))
     if fifo_priority:  # its helper threads too, or the loop waits on them (priority inversion)
         notes += raise_helper_threads(max(1, fifo_priority - 1))
     for note in notes:
-        print(f"{component.name}: {note}", file=sys.stderr)
-    start_ns = t0_ns + component.start_time_ns
-    while clock.now_ns() < start_ns - 150_000_000:  # until the loop starts, say every 100 ms that we are alive
-        health.put(health_message(LoopStats(), seq, clock.now_ns(), ProcessState.READY).encode())
-        seq += 1
-        time.sleep(0.1)
-    loop = PeriodicLoop(LoopOptions(period_ns=component.period_ns), clock, start_ns=start_ns)
-    health_every = max(1, 100_000_000 // component.period_ns)  # 10 Hz: the launcher's hang watch
-    trim_every = max(1, round(trim_memory_every_s * 1e9 / component.period_ns)) if trim_memory_every_s > 0 else 0
-    end_ns = t0_ns + component.end_time_ns
+        print(f"{name}: {note}", file=sys.stderr)
 
-    peer = {"last_ns": clock.now_ns(), "held": False}
+
+def _wait_until(clock: RealClock, t_ns: int, should_stop: Callable[[], bool],
+                idle: Callable[[], object] | None = None) -> None:
+    """Sleep until ``t_ns`` in steps of at most 50 ms, calling ``idle()`` after each, returning early once
+    ``should_stop()``."""
+    while not should_stop() and (left := t_ns - clock.now_ns()) > 0:
+        time.sleep(min(left, 50_000_000) / 1e9)
+        if idle is not None:
+            idle()
+
+
+def _loop_step(component: DeviceComponent, loop: PeriodicLoop, reporter: HealthReporter, t0_ns: int,
+               extra_step: Callable[[int], None] | None, peer_stale_s: float,
+               trim_memory_every_s: float) -> Callable[[int], None]:
+    """The loop's step: the component's own, then every 100 ms the health's percentiles and the peer check (a
+    robot whose launcher has gone silent for ``peer_stale_s`` brings its arm to rest and reports HELD), and
+    every ``trim_memory_every_s`` (0: never) the allocator's free pages handed back."""
+    period = component.period_ns
+    health_every = max(1, HEALTH_PERIOD_NS // period)
+    trim_every = max(1, round(trim_memory_every_s * 1e9 / period)) if trim_memory_every_s > 0 else 0
     stale_ns = round(peer_stale_s * 1e9)
+    can_hold = hasattr(component, "begin_controlled_stop")
+    stats = loop.stats
 
     def step(deadline: int) -> None:
-        nonlocal seq
         component.step(deadline - t0_ns)
         if extra_step is not None:
             extra_step(deadline - t0_ns)
-        if trim_every and loop.stats.ticks % trim_every == trim_every - 1:
+        if trim_every and stats.ticks % trim_every == trim_every - 1:
             release_free_memory()
-        if loop.stats.ticks % health_every == 0:
-            state = ProcessState.HELD if peer["held"] else ProcessState.RUNNING
-            health.put(health_message(loop.stats, seq, deadline, state).encode())
-            seq += 1
-            stop_now, heard = poll_control(control)
-            if stop_now:
-                stop["flag"] = True
-            if heard:
-                peer["last_ns"] = deadline
-            elif deadline - peer["last_ns"] > stale_ns and not peer["held"] and \
-                    hasattr(component, "begin_controlled_stop"):
+        if stats.ticks % health_every == 0:
+            reporter.refresh()
+            silent_ns = deadline - reporter.last_heard_ns
+            if can_hold and silent_ns > stale_ns and reporter.state != ProcessState.HELD:
                 # the launcher (the run's supervisor) has gone silent: bring the arm to rest and hold it
-                peer["held"] = True
                 component.begin_controlled_stop(deadline - t0_ns)
-                print(f"{component.name}: no word from the launcher for {(deadline - peer['last_ns']) / 1e9:.2f} s: "
+                reporter.state = ProcessState.HELD
+                print(f"{component.name}: no word from the launcher for {silent_ns / 1e9:.2f} s: "
                       "controlled stop, holding", file=sys.stderr, flush=True)
 
-    loop.run(step, lambda: stop["flag"] or loop.next_deadline_ns > end_ns)
-    if not stop["flag"] and hasattr(component, "finish"):
-        component.finish()  # what is still due (the camera's backlog when the host was too slow): nothing lost
-    health.put(health_message(loop.stats, seq, clock.now_ns(), ProcessState.STOPPING).encode())
-    time.sleep(0.05)  # let the last messages leave
-    print(device_stats_line(component, loop.stats), file=sys.stderr, flush=True)
-    return 0
+    return step
 
 
 #: the first characters of the line a device prints on stderr (its log) when its loop ends
 STATS_PREFIX = '{"device_stats"'
 
 
-def device_stats_line(component: DeviceComponent, stats) -> str:
-    """One JSON line: the loop's wake-up lateness and compute time (percentiles, us), ticks, missed periods,
-    and whatever the component adds (``stats()``: e.g. the camera's render times). Read by ``rtp bench``."""
+def device_stats_line(component: DeviceComponent, stats: LoopStats) -> str:
+    """One JSON line: the loop's wake-up lateness and compute time (percentiles, us), ticks, missed (as in its
+    health: ``missed_count``), the loop's skipped periods, and whatever the component adds (``stats()``: e.g.
+    the camera's render times). Read by ``rtp bench``."""
     out = {"name": component.name, "period_us": component.period_ns / 1e3, "ticks": stats.ticks,
-           "missed": stats.missed, "overruns": stats.overruns, "lateness_us": stats.lateness_us.percentiles(),
-           "compute_us": stats.compute_us.percentiles()}
+           "missed": missed_count(component, stats)(), "missed_periods": stats.missed, "overruns": stats.overruns,
+           "lateness_us": stats.lateness_us.percentiles(), "compute_us": stats.compute_us.percentiles()}
     extra = getattr(component, "stats", None)
     if callable(extra):
         out.update(extra())

@@ -4,7 +4,9 @@ Publishes every tick ``rtp/puma/state`` (measured joints, the camera pose as the
 the nominal mount) and ``rtp/puma/truth`` (the plant's joints and the real camera pose, mount error included:
 what the camera renders from). At 30 Hz it sends the camera twist (v_c, omega in the camera frame, from the
 measured joints: exactly what the lab sent) over the serial link and on ``rtp/puma/velocity``, and the true
-twist of the real camera on ``rtp/puma/true_velocity`` (ground truth for the velocity error of a run).
+twist of the real camera on ``rtp/puma/true_velocity`` (ground truth for the velocity error of a run). After
+missed periods the 30 Hz samples go on from the next one due: the ones whose time passed are skipped and
+counted (``velocity_skipped``), never sent as a burst.
 
     python -m hw_emulators.devices.puma --config RESOLVED.json --connect tcp/127.0.0.1:PORT --serial URL
 """
@@ -70,6 +72,7 @@ class PumaDevice:
         self._next_velocity_ns = -(-self.start_time_ns // self._velocity_period_ns) * self._velocity_period_ns
         self.seq = 0
         self.velocity_seq = 0
+        self.velocity_skipped = 0  # 30 Hz samples whose time passed during missed periods
         self.epoch_ns = 0  # the sender's clock at the experiment's t = 0 (set by the runtime)
 
     def begin_controlled_stop(self, t_ns: int) -> None:
@@ -95,7 +98,15 @@ class PumaDevice:
             _, _, v_true, w_true = station.true_state()  # ground truth for the velocity error of the run
             self.true_velocity_pub.put(CameraVelocity(self.velocity_seq, stamp, v_true, w_true).encode())
             self.velocity_seq += 1
-            self._next_velocity_ns += self._velocity_period_ns
+            behind = (t_ns - self._next_velocity_ns) // self._velocity_period_ns  # whole periods past this one
+            self.velocity_skipped += behind
+            self._next_velocity_ns += (behind + 1) * self._velocity_period_ns
+
+    def stats(self) -> dict:
+        """For the final statistics line: velocity samples skipped, frames the paced serial sender dropped
+        (its queue full) and its write errors."""
+        return {"velocity_skipped": self.velocity_skipped, "serial_dropped": getattr(self.serial, "dropped", 0),
+                "serial_write_errors": getattr(self.serial, "write_errors", 0)}
 
 
 def warm_up() -> None:

@@ -33,6 +33,10 @@ from rt_pipeline.wire.messages import Health, ProcessState, decode
 
 #: a process silent this many hang timeouts while not stopped (runnable, sleeping) counts as hung as well
 SILENT_FACTOR = 6
+#: a process whose health comes but whose loop has not advanced for this many hang timeouts is too slow: a fault
+SLOW_FACTOR = 6
+#: ... and before its loop's first tick has ended (one-time costs, the start of every process at t0) this many
+FIRST_TICK_SLOW_FACTOR = 18
 
 
 def _process_state(pid: int) -> str:
@@ -45,22 +49,32 @@ def _process_state(pid: int) -> str:
 
 
 class _FaultWatch:
-    """Which processes died (exit status) or hung (no health for ``hang_timeout_s`` once running).
+    """Which processes died (exit status), hung (no health for ``hang_timeout_s`` once running) or are too slow
+    (health comes, their loop does not advance).
 
-    Health comes at 10 Hz from every process once the run has started; one that stops sending it is reported
-    once: at once if the kernel says it is stopped (SIGSTOP), after ``SILENT_FACTOR`` timeouts if it is merely
-    silent (a deadlock; a loaded machine can starve a process for a few hundred ms without anything wrong);
-    so is one that exits before the end with a non-zero status or a signal. ``check()`` returns the new
-    faults, each with the launcher's clock at detection."""
+    Health comes at 10 Hz from a thread of every process once the run has started, whatever its loop is doing,
+    and carries the loop's tick count. A process that stops sending it is reported once as hung: at once if the
+    kernel says it is stopped (SIGSTOP), after ``SILENT_FACTOR`` timeouts if it is merely silent (a deadlock of
+    the whole process; a loaded machine can starve a process for a few hundred ms without anything wrong). One
+    whose health comes but whose ticks stand still for a timeout is slow: noted on stderr and counted
+    (``slow``: episodes per process) and, if it stays so for ``SLOW_FACTOR`` timeouts (``FIRST_TICK_SLOW_FACTOR``
+    in its loop's first tick), reported as a fault of kind "slow". One that exits before the end with a non-zero
+    status or a signal has died. ``check()`` returns the new faults, each with the launcher's clock at detection;
+    every message says what to do about it."""
 
     def __init__(self, processes: list, hang_timeout_s: float) -> None:
         self.processes = processes
+        self.hang_timeout_s = hang_timeout_s
         self.timeout_ns = round(hang_timeout_s * 1e9)
         self.last_ns: dict[str, int] = {}
         self.running: set[str] = set()
         self.finished: set[str] = set()
         self.faulted: set[str] = set()
         self.hung: set[str] = set()
+        self.ticks: dict[str, int] = {}  # the newest tick count of each running loop
+        self.progress_ns: dict[str, int] = {}  # when that count last advanced (or the loop started)
+        self.slow: dict[str, int] = {}  # slow episodes per process
+        self._slow_now: set[str] = set()
 
     def watch_all(self) -> None:
         now = time.monotonic_ns()
@@ -68,12 +82,18 @@ class _FaultWatch:
             self.running.add(p.name)
             self.last_ns[p.name] = max(self.last_ns.get(p.name, now), now)
 
-    def heard(self, name: str, state: ProcessState) -> None:
-        self.last_ns[name] = time.monotonic_ns()
+    def heard(self, name: str, state: ProcessState, ticks: int | None = None) -> None:
+        """A health message of ``name``; ``ticks``, its loop's tick count, is judged while it is RUNNING."""
+        now = time.monotonic_ns()
+        self.last_ns[name] = now
         if state >= ProcessState.RUNNING:
             self.running.add(name)
         if state >= ProcessState.STOPPING:  # stopping, failed or held: no longer watched for silence
             self.finished.add(name)
+        if state == ProcessState.RUNNING and ticks is not None and self.ticks.get(name) != ticks:
+            self.ticks[name] = ticks
+            self.progress_ns[name] = now
+            self._slow_now.discard(name)
 
     def check(self) -> list[dict]:
         now = time.monotonic_ns()
@@ -83,22 +103,58 @@ class _FaultWatch:
                 continue
             code = p.popen.poll()
             if code is not None and code != 0:
-                tail = p.log.read_text(errors="replace").strip().splitlines()[-1:] if p.log.exists() else []
-                how = f"was killed by signal {-code}" if code < 0 else f"exited with status {code}"
-                message = f"the {p.name} process {how}" + (f": {tail[0]}" if tail and code > 0 else "") + \
-                    f" (log: {p.log})"
-                out.append(self._fault(p.name, "died", now, message))
-            elif code is None and p.name in self.running and p.name not in self.finished \
-                    and now - self.last_ns.get(p.name, now) > self.timeout_ns:
-                silent_ns = now - self.last_ns[p.name]
-                state = _process_state(p.popen.pid)
-                # stopped (SIGSTOP, a debugger): at once; silent but runnable (a loaded machine): only much later
-                if state in ("T", "t") or silent_ns > SILENT_FACTOR * self.timeout_ns:
-                    what = "stopped" if state in ("T", "t") else f"in state {state or '?'}"
-                    self.hung.add(p.name)
-                    out.append(self._fault(p.name, "hung", now, f"the {p.name} process is not responding (no "
-                                           f"health for {silent_ns / 1e9:.2f} s, {what}) (log: {p.log})"))
+                out.append(self._fault(p.name, "died", now, self._died_message(p, code)))
+            elif code is None and p.name in self.running and p.name not in self.finished:
+                silent_ns = now - self.last_ns.get(p.name, now)
+                fault = self._check_silent(p, now, silent_ns) if silent_ns > self.timeout_ns else \
+                    self._check_slow(p, now)
+                if fault is not None:
+                    out.append(fault)
         return out
+
+    def _died_message(self, p, code: int) -> str:
+        tail = p.log.read_text(errors="replace").strip().splitlines()[-1:] if p.log.exists() else []
+        how = f"was killed by signal {-code}" if code < 0 else f"exited with status {code}"
+        return f"the {p.name} process {how}" + (f": {tail[0]}" if tail and code > 0 else "") + \
+            f"; its log says why (log: {p.log})"
+
+    def _check_silent(self, p, now: int, silent_ns: int) -> dict | None:
+        """Hung: no health for a timeout and stopped (SIGSTOP, a debugger), or for ``SILENT_FACTOR`` timeouts."""
+        state = _process_state(p.popen.pid)
+        if state in ("T", "t"):
+            what = "stopped: SIGSTOP or a debugger; SIGCONT lets it go on"
+        elif silent_ns > SILENT_FACTOR * self.timeout_ns:
+            what = (f"in state {state or '?'}: even its health thread cannot run, a deadlock of the whole process "
+                    "(see its log) or a host too loaded for it; lower the load or raise realtime.hang_timeout_s")
+        else:
+            return None
+        self.hung.add(p.name)
+        return self._fault(p.name, "hung", now, f"the {p.name} process is not responding (no health for "
+                           f"{silent_ns / 1e9:.2f} s, {what}) (log: {p.log})")
+
+    def _check_slow(self, p, now: int) -> dict | None:
+        """Slow (judged while its health is fresh): the loop's ticks have stood still for a timeout (noted,
+        counted); a fault once that has lasted ``SLOW_FACTOR`` timeouts (``FIRST_TICK_SLOW_FACTOR`` before the
+        loop's first tick has ended)."""
+        if p.name not in self.progress_ns:
+            return None
+        stalled_ns = now - self.progress_ns[p.name]
+        if stalled_ns <= self.timeout_ns:
+            return None
+        factor = SLOW_FACTOR if self.ticks.get(p.name, 0) > 0 else FIRST_TICK_SLOW_FACTOR
+        advice = (f"lower the load on the host (fewer CPU hogs beside the run) or raise realtime.hang_timeout_s "
+                  f"(now {self.hang_timeout_s:g} s; a fault after {factor} times that)")
+        if p.name not in self._slow_now:
+            self._slow_now.add(p.name)
+            episodes = self.slow[p.name] = self.slow.get(p.name, 0) + 1
+            if str(episodes).strip("0") == "1":  # the 1st, 10th, 100th ...: a loaded host does not flood the log
+                print(f"rtp run: the {p.name} process is slow: its loop has not advanced for {stalled_ns / 1e9:.2f} "
+                      f"s though its health comes (slow episode {episodes}); {advice}", file=sys.stderr, flush=True)
+        if stalled_ns <= factor * self.timeout_ns:
+            return None
+        return self._fault(p.name, "slow", now, f"the {p.name} process is too slow for this host: its health comes "
+                           f"but its loop has not advanced for {stalled_ns / 1e9:.2f} s (slow episode "
+                           f"{self.slow[p.name]}); {advice} (log: {p.log})")
 
     def _fault(self, name: str, kind: str, now: int, message: str) -> dict:
         self.faulted.add(name)
@@ -196,7 +252,7 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
                 if isinstance(msg, Health):
                     name = str(sample.key_expr).split("/")[1]
                     states[name] = msg
-                    watch.heard(name, msg.state)
+                    watch.heard(name, msg.state, msg.ticks)
 
         def check_processes(allow_continue: bool) -> None:
             for fault in watch.check():
@@ -292,8 +348,11 @@ def _workstation_counters(log: Path) -> dict:
     for line in reversed(log.read_text().splitlines()):
         if line.startswith('{"workstation"'):
             w = json.loads(line)["workstation"]
+            books = w.get("counters", {})
             return {"frames_received": w["frames"], "crc_errors": w["crc_errors"],
-                    "sequence_gaps": w["sequence_gaps"], "velocities_received": w["velocities"]}
+                    "sequence_gaps": w["sequence_gaps"], "velocities_received": w["velocities"],
+                    "decoder": books.get("decoder", {}),
+                    "workstation": {k: v for k, v in books.items() if isinstance(v, int)}}
     return {}
 
 

@@ -35,10 +35,11 @@ from rt_pipeline.experiment.tracking import tracker_config
 from rt_pipeline.io.bus import Bus, BusConfig
 from rt_pipeline.io.serial_link import SerialReader
 from rt_pipeline.nodes.inputs import FrameRecord, ReaderVelocities, frame_input
-from rt_pipeline.rt.handshake import CONTROL_KEY, stop_requested, wait_for_start
-from rt_pipeline.rt.periodic import freeze_heap
+from rt_pipeline.rt.handshake import CONTROL_KEY, wait_for_start
+from rt_pipeline.rt.periodic import HealthReporter, freeze_heap
+from rt_pipeline.rt.stats import LoopStats
 from rt_pipeline.wire import keys
-from rt_pipeline.wire.messages import CameraVelocity, Estimate, Health, ProcessState, WorkstationStatus
+from rt_pipeline.wire.messages import CameraVelocity, Estimate, ProcessState, WorkstationStatus
 
 #: per-frame samples kept for statistics (30 Hz: 55 minutes)
 STAT_SAMPLES = 100_000
@@ -140,12 +141,14 @@ class FrameEstimation:
         elif held:
             self._restart = True  # the estimate is held; integration resumes from it when velocities return
             c.held_frames += 1
+            flags |= Estimate.FLAG_HELD
             status = int(ObserverStatus.OK)
         elif self._restart or t_frame_ns - self._last_update_ns > self._gap_ns:
             # after a hold, or a gap too long to interpolate y across: restart from the held depth
             est.reset(t_rel, y, est.x_hat[2])
             self._restart = False
             c.restarts += 1
+            flags |= Estimate.FLAG_RESTARTED
             status = int(ObserverStatus.OK)
         else:
             status = int(est.update(t_rel, y, self.velocity.callable_s(self.t_first_ns)))
@@ -240,9 +243,10 @@ InputWrapper = Callable[[object, object, ExperimentConfig], tuple[object, object
 def run(cfg: ExperimentConfig, bus, serial_url: str, wrap_inputs: InputWrapper | None = None) -> int:
     """The workstation process of a real-time run: opens its end of the serial link, reports READY on
     ``rtp/workstation/health``, starts on the launcher's command and processes frames until the run ends or a
-    stop command or SIGTERM arrives; its books go out on ``rtp/workstation/status`` with each health message, and
-    as one JSON line on stderr at the end. ``wrap_inputs(frames, velocities, cfg)`` may wrap the inputs (fault
-    injection). Returns the exit status."""
+    stop command or SIGTERM arrives. From the start on its health (``ticks``: passes of its loop) and its books
+    (``rtp/workstation/status``) go out at 10 Hz from a thread of their own (``HealthReporter``), so a long
+    frame never silences it; the books also go out as one JSON line on stderr at the end.
+    ``wrap_inputs(frames, velocities, cfg)`` may wrap the inputs (fault injection). Returns the exit status."""
     stop = {"flag": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__("flag", True))
     reader = SerialReader(serial_url, baudrate=cfg.link.baudrate,
@@ -262,28 +266,24 @@ def run(cfg: ExperimentConfig, bus, serial_url: str, wrap_inputs: InputWrapper |
         for source in (frames, velocities):
             if hasattr(source, "start"):
                 source.start(t0)
-        seq = 1
-        end = t0 + ws.end_time_ns
-        next_health = time.monotonic_ns()
-        while not stop["flag"] and time.monotonic_ns() < end:
-            now = time.monotonic_ns()
-            ws.step(now - t0)
-            if now >= next_health:
-                health.put(Health(seq=seq, sample_time_ns=now, state=ProcessState.RUNNING).encode())
-                books.put(ws.counters.status(seq, now).encode())
-                seq += 1
-                next_health = now + HEALTH_PERIOD_NS
-                if stop_requested(control):
-                    break
-            if hasattr(ws.frames, "wait"):
-                ws.frames.wait(0.002)  # wakes as soon as a frame arrives; velocities wait at most 2 ms
-            else:
-                time.sleep(0.002)  # frames come at 30 Hz; 2 ms of polling latency costs little CPU
-        ws.step(time.monotonic_ns() - t0)
-        ws.flush()
-        now = time.monotonic_ns()
-        health.put(Health(seq=seq, sample_time_ns=now, state=ProcessState.STOPPING).encode())
-        books.put(ws.counters.status(seq, now).encode())
+        loop = LoopStats()  # only its tick count: the launcher's sign that the loop goes on
+        reporter = HealthReporter(health, control, loop, state=ProcessState.RUNNING, period_ns=HEALTH_PERIOD_NS,
+                                  on_publish=lambda seq, now: books.put(ws.counters.status(seq, now).encode()))
+        reporter.start()
+        try:
+            end = t0 + ws.end_time_ns
+            while not (stop["flag"] or reporter.stop_requested) and time.monotonic_ns() < end:
+                ws.step(time.monotonic_ns() - t0)
+                loop.ticks += 1
+                if hasattr(ws.frames, "wait"):
+                    ws.frames.wait(0.002)  # wakes as soon as a frame arrives; velocities wait at most 2 ms
+                else:
+                    time.sleep(0.002)  # frames come at 30 Hz; 2 ms of polling latency costs little CPU
+            reporter.state = ProcessState.STOPPING  # the loop has ended; what is pending is processed now
+            ws.step(time.monotonic_ns() - t0)
+            ws.flush()
+        finally:
+            reporter.close(ProcessState.STOPPING)  # the last health and books, after the last frame
         time.sleep(0.1)
         print(json.dumps({"workstation": _final_books(ws, reader, frames, velocities)}), file=sys.stderr)
         return 0

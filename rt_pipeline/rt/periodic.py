@@ -3,7 +3,12 @@
 Deadlines sit on the grid ``t0 + k * period``. Each tick sleeps to its deadline (clock_nanosleep with
 TIMER_ABSTIME), optionally wakes ``spin_ns`` early and spins the rest (worth it only under SCHED_FIFO: without
 it spinning is the worst choice on contended cores), runs the step, and moves to the next deadline. After a
-stall it skips the periods it missed and counts them, so it keeps its phase and never runs a catch-up burst.
+stall (a long step, or a wake-up a period or more late) it skips the periods it missed and counts them, so it
+keeps its phase, hands the step the newest deadline and never runs a catch-up burst.
+
+``HealthReporter`` sends the process's health at 10 Hz from a thread of its own, fed by the loop through plain
+attributes, so a long tick never silences the process: the launcher tells a slow loop (health comes, its tick
+count stands still) from a hung process (no health at all).
 
 Thread set-up (``configure_current_thread``): timer slack 1 ns with prctl (the kernel's default slack of 50 us is
 added to every plain sleep), SCHED_FIFO and CPU affinity when asked and permitted; what could not be done
@@ -17,10 +22,12 @@ import ctypes.util
 import gc
 import os
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from rt_pipeline.rt.clock import Clock, RealClock
+from rt_pipeline.rt.handshake import poll_control
 from rt_pipeline.rt.stats import LoopStats
 from rt_pipeline.wire.messages import Health, ProcessState
 
@@ -133,7 +140,11 @@ class PeriodicLoop:
         self._spin = options.spin_ns
 
     def wait(self) -> int:
-        """Sleep to the next deadline (spinning the last ``spin_ns``); record lateness; return the deadline."""
+        """Sleep to the next deadline (spinning the last ``spin_ns``) and return the deadline the tick serves.
+
+        Lateness (wake-up minus the deadline slept to) is recorded. A wake-up a period or more late skips the
+        periods already past and counts them (``missed``): the tick serves the newest deadline not after the
+        wake-up, so the step never works on a stale deadline."""
         deadline = self.next_deadline_ns
         clock = self.clock
         if self._spin:
@@ -143,7 +154,13 @@ class PeriodicLoop:
         else:
             clock.sleep_until(deadline)
         woke = clock.now_ns()
-        self.stats.lateness_us.add((woke - deadline) / 1000.0)
+        late = woke - deadline
+        self.stats.lateness_us.add(late / 1000.0)
+        if late >= self.period_ns:
+            skipped = late // self.period_ns
+            self.stats.missed += skipped
+            deadline += skipped * self.period_ns
+            self.next_deadline_ns = deadline
         return deadline
 
     def done(self, deadline_ns: int, compute_start_ns: int) -> None:
@@ -163,6 +180,7 @@ class PeriodicLoop:
         self.next_deadline_ns = nxt
 
     def run(self, step: Callable[[int], object], should_stop: Callable[[], bool]) -> LoopStats:
+        """Call ``step(deadline_ns)`` once per period until ``should_stop()``; return the statistics."""
         clock = self.clock
         while not should_stop():
             deadline = self.wait()
@@ -174,13 +192,108 @@ class PeriodicLoop:
 
 def health_message(stats: LoopStats, seq: int, sample_time_ns: int, state: ProcessState) -> Health:
     """The loop's statistics as a ``Health`` message for ``rtp/<device>/health``."""
-    s = stats.summary()
-
-    def f(key: str) -> float:
-        value = s[key]
-        return 0.0 if value != value else float(value)  # NaN (no samples yet) -> 0
-
+    t = _times(stats)
     return Health(seq=seq, sample_time_ns=sample_time_ns, state=state, ticks=stats.ticks, missed=stats.missed,
-                  overruns=stats.overruns, lateness_p50_us=f("lateness_p50_us"), lateness_p99_us=f("lateness_p99_us"),
-                  lateness_max_us=f("lateness_max_us"), compute_p50_us=f("compute_p50_us"),
-                  compute_p99_us=f("compute_p99_us"), compute_max_us=f("compute_max_us"))
+                  overruns=stats.overruns, lateness_p50_us=t[0], lateness_p99_us=t[1], lateness_max_us=t[2],
+                  compute_p50_us=t[3], compute_p99_us=t[4], compute_max_us=t[5])
+
+
+#: how often a running process reports its health (the launcher's hang watch)
+HEALTH_PERIOD_NS = 100_000_000
+
+
+def _times(stats: LoopStats) -> tuple[float, float, float, float, float, float]:
+    """Lateness p50, p99, max and compute p50, p99, max (us) of ``stats``; 0 where there is no sample yet."""
+    s = stats.summary()
+    keys = ("lateness_p50_us", "lateness_p99_us", "lateness_max_us", "compute_p50_us", "compute_p99_us",
+            "compute_max_us")
+    return tuple(0.0 if s[k] != s[k] else float(s[k]) for k in keys)  # type: ignore[return-value]
+
+
+class HealthReporter:
+    """The process's ``Health`` on its health key every ``period_ns`` (10 Hz) from a daemon thread, and the
+    launcher's commands read beside it: a long tick of the loop (a slow render, a stall) never silences the
+    process, and the launcher tells a slow loop (health comes, ``ticks`` stands still) from a hung process
+    (no health at all). The thread needs the GIL for a few microseconds per message; sleeps and OpenCV and numpy
+    calls release it, so a loop busy in them does not hold it back.
+
+    The loop feeds it through plain attributes and never waits on it: ``state``; ``stats``, whose ``ticks`` and
+    ``overruns`` are read live; the lateness and compute percentiles, copied from ``stats`` when the loop calls
+    ``refresh()`` (every 100 ms or so: read here they would hold the GIL against the loop for ~0.1 ms);
+    ``missed()``, what the process reports as missed (default: ``stats.missed``). The thread sets, for the loop
+    to read: ``stop_requested`` (a stop command came) and ``last_heard_ns`` (the newest heartbeat or start
+    command; the creation time until then). ``on_publish(seq, now_ns)``, if given, runs in the thread after each
+    message (the workstation's books). ``close(final_state)`` ends the thread and sends one last message."""
+
+    def __init__(self, publisher, control=None, stats: LoopStats | None = None, *,
+                 state: ProcessState = ProcessState.READY, seq: int = 1, period_ns: int = HEALTH_PERIOD_NS,
+                 missed: Callable[[], int] | None = None, on_publish: Callable[[int, int], object] | None = None,
+                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+        self.publisher = publisher
+        self.control = control
+        self.stats = stats if stats is not None else LoopStats()
+        self.state = state
+        self.seq = seq
+        self.period_ns = period_ns
+        self.missed = missed if missed is not None else (lambda: self.stats.missed)
+        self.on_publish = on_publish
+        self.clock_ns = clock_ns
+        self.stop_requested = False
+        self.last_heard_ns = clock_ns()
+        self.times = (0.0,) * 6
+        self._closed = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="health", daemon=True)
+
+    def start(self) -> HealthReporter:
+        self._thread.start()
+        return self
+
+    def refresh(self) -> None:
+        """Copy the loop's lateness and compute percentiles into the next messages (called by the loop)."""
+        self.times = _times(self.stats)
+
+    def message(self, now_ns: int) -> Health:
+        """The message that would go out now (its sequence number is the next one)."""
+        s, t = self.stats, self.times
+        return Health(seq=self.seq, sample_time_ns=now_ns, state=self.state, ticks=s.ticks, missed=self.missed(),
+                      overruns=s.overruns, lateness_p50_us=t[0], lateness_p99_us=t[1], lateness_max_us=t[2],
+                      compute_p50_us=t[3], compute_p99_us=t[4], compute_max_us=t[5])
+
+    def publish(self) -> None:
+        """Send one message now (the thread's work; from another thread only once the reporter is closed)."""
+        now = self.clock_ns()
+        self.publisher.put(self.message(now).encode())
+        if self.on_publish is not None:
+            self.on_publish(self.seq, now)
+        self.seq += 1
+
+    def poll_commands(self) -> None:
+        """Take the launcher's waiting commands: a stop sets ``stop_requested``, a heartbeat ``last_heard_ns``."""
+        if self.control is None:
+            return
+        stop, heard = poll_control(self.control)
+        if stop:
+            self.stop_requested = True
+        if heard:
+            self.last_heard_ns = self.clock_ns()
+
+    def close(self, final_state: ProcessState | None = None, timeout_s: float = 2.0) -> None:
+        """End the thread (waits for a message under way); with ``final_state``, send one last message in it."""
+        self._closed.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+        if final_state is not None:
+            self.state = final_state
+            self.publish()
+
+    def _run(self) -> None:
+        period = self.period_ns
+        next_ns = self.clock_ns()
+        while not self._closed.is_set():
+            self.poll_commands()
+            self.publish()
+            now = self.clock_ns()
+            next_ns += period
+            if next_ns <= now:  # the thread was starved: the next grid point ahead, no burst of messages
+                next_ns += ((now - next_ns) // period + 1) * period
+            self._closed.wait((next_ns - now) / 1e9)

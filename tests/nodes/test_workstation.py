@@ -71,12 +71,13 @@ def test_a_stale_velocity_source_holds_the_estimate_then_restarts_from_it() -> N
         if flags & Estimate.FLAG_VELOCITY_STALE:
             held = before if held is None else held
             assert status == int(ObserverStatus.OK) and est.estimator.x_hat == held  # frozen
+            assert flags & Estimate.FLAG_HELD
     assert held is not None
     c = est.counters
     assert c.stale_frames >= 3 and c.held_frames == c.stale_frames and c.stale_episodes == 1
     feed(est, 13 * FRAME_NS, start_ns=12 * FRAME_NS)
     status, flags = est.estimate(12 * FRAME_NS, y_at(12))
-    assert flags == 0 and c.restarts == 1 and c.recoveries == 1  # back, restarted from the held depth
+    assert flags == Estimate.FLAG_RESTARTED and c.restarts == 1 and c.recoveries == 1  # back, from the held depth
     assert est.estimator.x_hat[2] == pytest.approx(held[2])
 
 

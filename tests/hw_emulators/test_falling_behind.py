@@ -1,0 +1,126 @@
+"""A device that falls behind drops what it missed and counts it: the camera renders the newest frame that is
+ready and drops the older ones, the PUMA's 30 Hz velocity samples go on from the next one due. No wall clock:
+the components are stepped at chosen experiment times on the in-memory bus."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+
+from hw_emulators.devices.camera import CameraDevice
+from hw_emulators.devices.common import device_stats_line, missed_count
+from hw_emulators.devices.puma import PumaDevice
+from rt_pipeline.experiment.config import load_config
+from rt_pipeline.rt.lockstep import MemoryBus
+from rt_pipeline.rt.stats import LoopStats
+from rt_pipeline.wire import keys
+from rt_pipeline.wire.messages import decode_frame, encode_robot_state
+
+MS = 1_000_000
+
+
+class _Poses:
+    """The PUMA's truth stream at 1 kHz on the in-memory bus, published up to a chosen time."""
+
+    def __init__(self, bus: MemoryBus) -> None:
+        self.pub = bus.publisher(keys.PUMA_TRUTH)
+        self.next_ns = 0
+        self.seq = 0
+
+    def until(self, t_ns: int) -> None:
+        while self.next_ns <= t_ns:
+            self.pub.put(encode_robot_state(self.seq, self.next_ns, (0.0,) * 6, (0.0,) * 6, (0.0, 0.0, 1.0),
+                                            (1.0, 0.0, 0.0, 0.0)))
+            self.seq += 1
+            self.next_ns += MS
+
+
+@pytest.fixture
+def camera():
+    bus = MemoryBus()
+    cam = CameraDevice(load_config("exp1_set1").to_dict(), bus)  # a static target: only the camera's poses
+    frames = bus.subscribe_fifo(keys.CAMERA_FRAME, 4096)
+    return cam, _Poses(bus), frames
+
+
+def _seqs(frames) -> list[int]:
+    out = []
+    while (sample := frames.try_recv()) is not None:
+        out.append(decode_frame(sample.payload.to_bytes()).seq)
+    return out
+
+
+def test_the_camera_drops_the_frames_it_fell_behind_on_and_counts_them(camera):
+    cam, poses, frames = camera
+    fp = cam.frame_period_ns
+    half = round(cam.sensor.exposure_s * 1e9 / 2)
+
+    def tick(k: int) -> None:  # the real-time loop's tick just after frame k's exposure ends
+        cam.step(k * fp + half + MS // 3)
+
+    for k in range(4):  # on time: every frame, in order
+        poses.until(k * fp + half + MS)
+        tick(k)
+    assert _seqs(frames) == [0, 1, 2, 3] and cam.dropped == 0
+    poses.until(10 * fp + half + MS)  # a stall: the next tick comes six frames late
+    tick(10)
+    assert _seqs(frames) == [10] and cam.dropped == 6  # the newest frame only; 4..9 dropped, not a backlog
+    tick(11)  # the poses stop coming: frame 11 waits for them, two frame periods at most
+    tick(12)
+    assert _seqs(frames) == [] and cam.late_poses == 0
+    tick(13)
+    assert _seqs(frames) == [11] and cam.late_poses == 1  # out with the poses there are
+    poses.until(16 * fp + half + MS)  # the poses are back: the newest frame, 12..15 dropped
+    tick(16)
+    assert _seqs(frames) == [16] and cam.dropped == 10
+    rendered = cam.rendered
+    cam.finish()  # the loop ended early: one frame (the run's last), the rest counted, not worked off
+    assert cam.rendered == rendered + 1 and _seqs(frames) == [cam.last_frame]
+    assert cam.rendered + cam.dropped == cam.last_frame + 1  # every frame of the run rendered or counted
+    cam.finish()
+    assert cam.rendered == rendered + 1  # nothing is left
+
+
+def test_a_camera_stepped_every_millisecond_renders_every_frame(camera):
+    """The lockstep runtime's way: poses in before each step, nothing dropped."""
+    cam, poses, frames = camera
+    for t in range(0, 8 * cam.frame_period_ns, MS):
+        poses.until(t)
+        cam.step(t)
+    assert _seqs(frames) == list(range(8)) and cam.dropped == 0 and cam.late_poses == 0
+
+
+def test_the_camera_reports_its_dropped_frames_as_missed(camera):
+    cam, _, _ = camera
+    stats = LoopStats(ticks=100, missed=7)
+    cam.dropped = 5
+    assert missed_count(cam, stats)() == 5  # a period is a frame: the frames dropped are what it missed
+    line = device_stats_line(cam, stats)
+    assert '"missed": 5' in line and '"missed_periods": 7' in line and '"dropped": 5' in line
+
+
+class _Serial:
+    def __init__(self) -> None:
+        self.samples = []
+
+    def send(self, sample) -> None:
+        self.samples.append(sample)
+
+
+def test_after_missed_periods_the_puma_skips_the_velocity_samples_it_missed():
+    serial = _Serial()
+    puma = PumaDevice(load_config("exp1_set1").to_dict(), MemoryBus(), serial)
+    assert missed_count(puma, LoopStats(missed=3))() == 3  # a robot reports its loop's skipped periods
+    start = puma.start_time_ns
+    gap = range(start + 300 * MS, start + 400 * MS)  # 100 ms without a tick (three 30 Hz samples due in it)
+    for t in range(start, start + 700 * MS, MS):
+        if t not in gap:
+            puma.step(t)
+    period = round(1e9 / 30)
+    first_due = -(-start // period) * period
+    slots = [(s.sample_time_ns - first_due) // period for s in serial.samples]  # the 30 Hz slot of each sample
+    assert all(b > a for a, b in itertools.pairwise(slots))  # one sample per slot at most: no burst after the gap
+    assert puma.velocity_skipped == 2  # the slots that passed in the gap (the one due last goes out at once)
+    assert len(slots) + puma.velocity_skipped == slots[-1] + 1  # every slot sent or counted
+    assert puma.stats()["velocity_skipped"] == 2
