@@ -10,7 +10,9 @@
 
 Estimator names are those of ``observer.estimator`` (``rt_pipeline.experiment.estimators``). Every error the
 user can cause (``rt_pipeline.errors.UserError``: a bad config, command line or file, an infeasible design) ends
-with one line on stderr and exit status 2, never a traceback; a run that fails (``LaunchError``) exits with 1.
+with one line on stderr and exit status 2, never a traceback. ``rtp run`` and ``rtp report`` end with the run's
+verdict (``rt_pipeline.study.verdict``): exit 0 ok, 3 degraded (0 with ``--accept-degraded``), 1 failed, which is
+also the status of a run that could not be launched or was stopped (``LaunchError``).
 
 Each subcommand imports the layers it uses inside its function ("lazy" at those imports): the solvers, zenoh,
 OpenCV and matplotlib take one to two seconds to import, and ``rtp list`` or ``rtp calibrate`` need none of them.
@@ -19,23 +21,44 @@ OpenCV and matplotlib take one to two seconds to import, and ``rtp list`` or ``r
 from __future__ import annotations
 
 import argparse
+import csv
 import dataclasses
+import errno
 import json
 import math
 import os
+import stat
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 import numpy as np
 
-from rt_pipeline.errors import DesignError, LaunchError, UserError
-from rt_pipeline.experiment.config import ESTIMATORS, ExperimentConfig, list_experiments, load_config
+from rt_pipeline.errors import DesignError, EstimatorUnavailableError, LaunchError, UserError
+from rt_pipeline.experiment.config import (
+    ESTIMATORS,
+    SECTIONS,
+    ExperimentConfig,
+    config_from_dict,
+    list_experiments,
+    load_config,
+)
+
+if TYPE_CHECKING:
+    from rt_pipeline.io.recorder import Recording
 
 EXIT_USAGE = 2
 EXIT_FAILED = 1
+#: OS errors a user mends (space, permissions, a read-only disk): one line and EXIT_USAGE, not a traceback
+USER_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOTDIR,
+                         errno.EISDIR, errno.EEXIST, errno.ENAMETOOLONG})
+MAX_SEED = 2**32 - 1
+MAX_SEEDS = 1000
+ACCEPT_HELP = ("exit 0 for a degraded run too (default: 3; the verdict and its reasons are printed either way); "
+               "a failed run exits 1")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -59,13 +82,32 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
-def _write_json(path: str, payload: dict) -> None:
+def _write_json(path: str | Path, payload: dict) -> None:
+    """Write ``payload`` as JSON to ``path`` (parent folders are made). A regular file is replaced whole (written
+    beside it, then renamed: a full disk leaves no half file); anything else (/dev/stdout) is written as it is.
+    ``UserError`` naming the path when it cannot be written."""
+    _write_text(path, json.dumps(_jsonable(payload), indent=2) + "\n")
+
+
+def _write_text(path: str | Path, text: str) -> None:
+    """``text`` into ``path`` as ``_write_json`` writes JSON."""
     target = Path(path)
     try:
+        if target.is_symlink():  # the file it names is replaced, not the link
+            target = target.resolve()
         target.parent.mkdir(parents=True, exist_ok=True)
-        target.write_text(json.dumps(_jsonable(payload), indent=2) + "\n")
+        if target.exists() and not target.is_file():
+            with target.open("w") as fh:
+                fh.write(text)
+            return
+        part = target.with_name(f".{target.name}.{os.getpid()}.part")
+        try:
+            part.write_text(text)
+            os.replace(part, target)
+        finally:
+            part.unlink(missing_ok=True)
     except OSError as exc:
-        raise UserError(f"cannot write {path}: {exc.strerror}") from None
+        raise UserError(f"cannot write {path}: {exc.strerror or exc}") from None
 
 
 def _matrix_text(name: str, m: Any, fmt: str = "{:10.4f}") -> str:
@@ -73,6 +115,11 @@ def _matrix_text(name: str, m: Any, fmt: str = "{:10.4f}") -> str:
     rows = ["[" + " ".join(fmt.format(v) for v in row) + " ]" for row in m]
     pad = " " * (len(name) + 3)
     return f"{name} = " + f"\n{pad}".join(rows)
+
+
+def _since(t: float) -> str:
+    """A time to converge for people: "from t = 1.23 s", or "not by the end" (NaN)."""
+    return f"from t = {t:.2f} s" if math.isfinite(t) else "not by the end"
 
 
 def _with_duration(cfg: ExperimentConfig, duration_s: float | None) -> ExperimentConfig:
@@ -111,7 +158,11 @@ def _build_estimator(cfg: ExperimentConfig):
 
 
 def _names(text: str, allowed: Sequence[str], option: str, what: str) -> tuple[str, ...]:
-    names = tuple(n for n in text.split(",") if n)
+    """The comma-separated names of ``text`` (blanks around them and empty entries dropped), each one of
+    ``allowed``, each once; ``UserError`` naming ``option`` for an unknown name or for no name at all."""
+    names = tuple(dict.fromkeys(n.strip() for n in text.split(",") if n.strip()))
+    if not names:
+        raise UserError(f"{option}: no {what} named in {text!r} (known: {', '.join(allowed)})")
     for n in names:
         if n not in allowed:
             raise UserError(f"{option}: unknown {what} {n!r} (known: {', '.join(allowed)})")
@@ -119,8 +170,77 @@ def _names(text: str, allowed: Sequence[str], option: str, what: str) -> tuple[s
 
 
 def _sets(text: str | None) -> list[str]:
+    """The sets named by ``--sets`` (None: all of them)."""
     known = list_experiments()
-    return list(_names(text, known, "--sets", "set")) if text else known
+    return known if text is None else list(_names(text, known, "--sets", "set"))
+
+
+# -- files the user names ----------------------------------------------------------------------------------
+def _file_kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def _input_file(path: str, what: str) -> Path:
+    """``path`` if it is a regular file; ``UserError`` naming it otherwise. By its ``stat``: a FIFO, a device or
+    a folder is refused before anything opens it (a read could wait for a writer, or never end)."""
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise UserError(f"{path}: no such file") from None
+    except (OSError, ValueError) as exc:
+        raise UserError(f"{path}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
+    if not stat.S_ISREG(mode):
+        raise UserError(f"{path}: {_file_kind(mode)}, not {what}")
+    return Path(path)
+
+
+def _folder_problem(folder: Path) -> str | None:
+    """Why no file can be made in ``folder`` or, when it does not exist yet, in the nearest folder above it that
+    does (where it would be made); None when one can (tried: a temporary file made and removed)."""
+    probe = folder
+    try:
+        while not probe.exists() and probe.parent != probe:
+            probe = probe.parent
+        if not probe.is_dir():
+            return f"{probe} is not a folder"
+        with tempfile.TemporaryFile(dir=probe):
+            pass
+    except (OSError, ValueError) as exc:
+        return f"cannot write in {probe}: {getattr(exc, 'strerror', None) or exc}"
+    return None
+
+
+def _output_dir(path: str | Path, option: str = "--out") -> Path:
+    """The folder ``path``, made if missing, once a file could be made in it; ``UserError`` naming ``option``
+    and the path otherwise (an existing file, a read-only or full disk, no permission)."""
+    target = Path(path)
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise UserError(f"{option} {path}: exists and is not a folder") from None
+    except OSError as exc:
+        raise UserError(f"{option} {path}: cannot make the folder: {exc.strerror or exc}") from None
+    problem = _folder_problem(target)
+    if problem:
+        raise UserError(f"{option} {path}: {problem}")
+    return target
+
+
+def _recording(path: str | Path, skip: Sequence[str] = ()) -> Recording:
+    """The recording at ``path`` (``rt_pipeline.io.recorder.read_recording``) with its config checked by the
+    loader (``config_from_dict``): ``RecordingError`` for a file that is no recording of rtp (or whose "rtp.run"
+    facts are not JSON), ``ConfigError`` naming the file and the key for a recorded config the loader refuses.
+    ``Recording.truncated`` says whether the file was cut short ("" when whole)."""
+    from rt_pipeline.io.recorder import read_recording  # lazy (module docstring)
+
+    rec = read_recording(path, skip=tuple(skip))
+    config_from_dict(rec.config, f"{path} (rtp.config)")
+    rec.run  # noqa: B018 - RecordingError now for run facts that are not JSON
+    return rec
 
 
 # -- rtp design ------------------------------------------------------------------------------------------
@@ -188,7 +308,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from rt_pipeline.core.vision.calibration import calibrate  # lazy (module docstring)
     from rt_pipeline.io.correspondences import read_correspondences
 
-    m, pixels = read_correspondences(args.csv)
+    _input_file(args.csv, "a CSV file")
+    try:
+        m, pixels = read_correspondences(args.csv)
+    except csv.Error as exc:
+        raise UserError(f"{args.csv}: not a CSV file of m1, m2, u, v: {exc}") from None
     try:
         result = calibrate(m, pixels)
     except ValueError as exc:
@@ -220,19 +344,22 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     thesis = np.array(cfg.thesis.rms_m) if cfg.thesis else np.full(3, np.nan)
     measurement = "exact state (ideal)" if args.ideal else (
         f"pixels through K_c_true + {run.pixel_noise_px:g} px noise, normalised with K_c")
+    from rt_pipeline.experiment.estimators import gains_description  # lazy (module docstring)
+
     o = cfg.observer
-    design = f" (A {o.a_matrix}, beta {o.beta:.4g})" if o.estimator == "lmi" and o.beta != "derived" else ""
+    design = f" ({gains_description(cfg)})"
     print(f"{cfg.experiment.id} ({cfg.experiment.title}): closed-form camera and target motion, "
           f"{run.t[-1]:.1f} s at {cfg.camera.frame_rate_hz:g} Hz, {measurement}; estimator: {o.estimator}{design}"
           f"; {elapsed:.2f} s")
     print(f"{'':14s}{'x':>10s}{'y':>10s}{'z':>10s}")
-    print(f"{f'RMS t>={cfg.experiment.settle_s:g}s (m)':14s}" + "".join(f"{v:10.4f}" for v in rms))
-    print(f"{'thesis (m)':14s}" + "".join(f"{v:10.4f}" for v in thesis))
+    print(f"{f'RMS t>={cfg.experiment.settle_s:g}s (m)':14s}" + "".join(
+        f"{v:10.4f}" if math.isfinite(v) else f"{'n/a':>10s}" for v in rms))
+    if cfg.thesis:
+        print(f"{'thesis (m)':14s}" + "".join(f"{v:10.4f}" for v in thesis))
     t5, t2 = run.time_to(0.05), run.time_to(0.02)
     e_end = float(np.linalg.norm(run.error[-1]))
     e0 = float(np.linalg.norm(run.error[0]))
-    print(f"|e| from {e0:.3f} m to {e_end:.4f} m; stays below 5 cm from t = {t5:.2f} s, below 2 cm from "
-          f"t = {t2:.2f} s (nan: not by the end)")
+    print(f"|e| from {e0:.3f} m to {e_end:.4f} m; stays below 5 cm {_since(t5)}, below 2 cm {_since(t2)}")
     figure = None
     if args.out and not args.no_plot:
         from rt_pipeline.study.figures import plot_run  # lazy (module docstring)
@@ -252,29 +379,64 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 # -- rtp run, report, replay -----------------------------------------------------------------------------
-def _finish_report(rec_path: Path, out_dir: Path, json_path: str | None, extra: dict | None = None) -> int:
+def _finish_report(rec_path: Path, out_dir: Path, json_path: str | None, accept_degraded: bool,
+                   extra: dict | None = None, prediction=None) -> int:
+    """Analyse the recording, print the report and its verdict, write the figure (and the JSON); the exit
+    status is the verdict's (``study.verdict.EXIT_STATUS``; degraded is 0 with ``accept_degraded``)."""
     # lazy (module docstring): the recording's reader and the figure
     from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
     from rt_pipeline.study.analysis import analyse, report_text
     from rt_pipeline.study.figures import plot_recording
 
     try:
-        analysis = analyse(read_recording(rec_path, skip=(FRAME_TOPIC,)))  # the report needs no pixels
+        analysis = analyse(read_recording(rec_path, skip=(FRAME_TOPIC,)), prediction)  # the report needs no pixels
     except (OSError, ValueError, KeyError) as exc:
         raise UserError(f"{rec_path}: cannot analyse the recording: {exc}") from None
     print(report_text(analysis))
-    figure = plot_recording(analysis, out_dir / f"{analysis.experiment}_{analysis.mode}_seed{analysis.seed}.png")
-    print(f"recording: {rec_path}\nfigure: {figure}")
+    figure = None
+    if analysis.t_s.size:
+        name = f"{analysis.experiment}_{analysis.mode}_seed{analysis.seed}.png"
+        figure = plot_recording(analysis, out_dir / name)
+    print(f"recording: {rec_path}\nfigure: {figure if figure else 'none (no estimate to plot)'}")
     if json_path:
-        _write_json(json_path, {**analysis.summary(), **(extra or {}), "figure": str(figure)})
-    return 0
+        _write_json(json_path, {**analysis.summary(), **(extra or {}), "figure": str(figure) if figure else None})
+    return _exit_status(analysis.verdict, accept_degraded)
+
+
+def _exit_status(verdict, accept_degraded: bool) -> int:
+    """The verdict's exit status (``study.verdict.EXIT_STATUS``); 0 for a degraded run if it is accepted."""
+    from rt_pipeline.study.verdict import DEGRADED  # lazy (module docstring)
+
+    return 0 if verdict.status == DEGRADED and accept_degraded else verdict.exit_status
+
+
+def _prediction(cfg: ExperimentConfig):
+    """The run's convergence prediction, printed before it starts (None, with a line, where none can be made)."""
+    from rt_pipeline.launch.closed_form import predict_convergence  # lazy (module docstring)
+
+    try:
+        prediction = predict_convergence(cfg)
+    except EstimatorUnavailableError as exc:
+        print(f"no convergence prediction: {exc}")
+        return None
+    print(prediction.text())
+    if prediction.too_slow:
+        print(f"warning: the depth is weakly observable on this motion: it is not predicted to come within 5 cm "
+              f"by the end of the run ({cfg.experiment.duration_s:g} s); move the camera faster or run longer",
+              file=sys.stderr)
+    return prediction
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from rt_pipeline.experiment.tracking import check_tracker  # lazy (module docstring)
+
     cfg = _with_estimator(_with_duration(load_config(args.config), args.duration), args.estimator)
+    if (reason := check_tracker(cfg)) is not None:
+        raise UserError(f"{cfg.source}: {reason}")
     estimator = _build_estimator(cfg)  # its design is start-up, before the run's clock
     out_dir = Path(args.out)
     rec_path = out_dir / f"{cfg.experiment.id}_{args.mode}_seed{args.seed}.mcap"
+    prediction = _prediction(cfg)
     if args.mode == "lockstep":
         from rt_pipeline.launch.lockstep import prepare_lockstep, run_lockstep  # lazy (module docstring)
 
@@ -296,24 +458,22 @@ def cmd_run(args: argparse.Namespace) -> int:
             return EXIT_FAILED
     elapsed = time.perf_counter() - started
     print(f"run took {elapsed:.1f} s")
-    return _finish_report(rec_path, out_dir, args.json, {"wall_time_s": elapsed})
+    return _finish_report(rec_path, out_dir, args.json, args.accept_degraded, {"wall_time_s": elapsed}, prediction)
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    return _finish_report(Path(args.log), Path(args.out) if args.out else Path(args.log).parent, args.json)
+    out = Path(args.out) if args.out else Path(args.log).parent
+    return _finish_report(Path(args.log), out, args.json, args.accept_degraded)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    # lazy (module docstring): the recording's reader and the workstation
-    from rt_pipeline.io.recorder import read_recording
-    from rt_pipeline.study.replay import replay
+    from rt_pipeline.study.replay import replay  # lazy (module docstring): the workstation
 
     if args.beta is not None and args.estimator not in ("recorded", "lmi", "scheduled"):
         raise UserError(f"--beta shapes a design: it needs --estimator lmi or scheduled, not {args.estimator}")
-    try:
-        rec = read_recording(args.log)
-    except OSError as exc:
-        raise UserError(f"{args.log}: {exc.strerror}") from None
+    rec = _recording(args.log)
+    if rec.truncated:
+        print(f"{args.log}: {rec.truncated}; replaying what precedes the cut", flush=True)
     result = replay(rec, estimator=args.estimator, beta=args.beta)
     same = result.identical_to_recorded
     print(f"{args.log}: replayed {len(result.estimates)} frames with estimator {result.estimator}; "
@@ -349,10 +509,21 @@ def cmd_bench(args: argparse.Namespace) -> int:
     print_table(result.report)
     figure = plot(result, Path(args.plot) if args.plot else out_dir / f"{cfg.experiment.id}_bench.png")
     print(f"figure: {figure}")
+    verdict = _recording_verdict(Path(result.report["recording"]))
+    print(verdict.text())
     if args.json:
-        _write_json(args.json, {**result.report, "figure": str(figure)})
+        _write_json(args.json, {**result.report, **verdict.to_dict(), "figure": str(figure)})
         print(f"json: {args.json}")
-    return 0
+    return _exit_status(verdict, args.accept_degraded)
+
+
+def _recording_verdict(path: Path):
+    """The verdict of a recorded run (``study.verdict``), as ``rtp report`` gives it."""
+    # lazy (module docstring): the recording's reader and the analysis
+    from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
+    from rt_pipeline.study.analysis import analyse
+
+    return analyse(read_recording(path, skip=(FRAME_TOPIC,))).verdict
 
 
 def cmd_soak(args: argparse.Namespace) -> int:
@@ -377,8 +548,9 @@ def cmd_soak(args: argparse.Namespace) -> int:
 
 # -- rtp reproduce, compare, list ------------------------------------------------------------------------
 def _print_summary(text: str, path: Path) -> int:
-    """Write a markdown summary, print it and where it is; exit status 0."""
-    path.write_text(text + "\n")
+    """Write a markdown summary, print it and where it is; exit status 0 (``UserError`` when it cannot be
+    written)."""
+    _write_text(path, text + "\n")
     print(text)
     print(f"summary: {path}")
     return 0
@@ -419,14 +591,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("design", help="design observer gains by the LMI of Eq. 3-23")
     p.add_argument("config", help="experiment config (path or set name, e.g. exp1_set1)")
     p.add_argument("--a", choices=("thesis", "nominal"), default=None, help="design matrix A (default: config)")
-    p.add_argument("--beta", type=_positive_float, default=None, help="beta of Eq. 3-23 (default: config)")
+    p.add_argument("--beta", type=_beta, default=None, help="beta of Eq. 3-23 (default: config)")
     p.add_argument("--uub", action="store_true", help="UUB variant, X11 + I (Theorem 3.2)")
-    p.add_argument("--json", metavar="PATH", help="write the design as JSON")
+    p.add_argument("--json", metavar="PATH", type=_out_file, help="write the design as JSON")
     p.set_defaults(func=cmd_design)
 
     p = sub.add_parser("calibrate", help="least-squares Kc from correspondences (Eq. 2-15)")
     p.add_argument("csv", help="CSV with columns m1, m2, u, v")
-    p.add_argument("--json", metavar="PATH", help="write the result as JSON")
+    p.add_argument("--json", metavar="PATH", type=_out_file, help="write the result as JSON")
     p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("simulate", help="run an estimator on closed-form camera and target motion")
@@ -434,15 +606,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--estimator", choices=ESTIMATORS, default=None, help=estimator_help)
     p.add_argument("--a", choices=("thesis", "nominal"), default=None,
                    help="the LMI design's A (implies --estimator lmi)")
-    p.add_argument("--beta", type=_positive_float, default=None,
+    p.add_argument("--beta", type=_beta, default=None,
                    help="beta of Eq. 3-23 (implies --estimator lmi unless scheduled is named)")
-    p.add_argument("--seed", type=int, default=0, help="pixel-noise seed (default 0)")
-    p.add_argument("--noise-px", type=_nonnegative_float, default=None, help="pixel noise (default: config)")
+    p.add_argument("--seed", type=_seed, default=0, help="pixel-noise seed (default 0)")
+    p.add_argument("--noise-px", type=_noise_px, default=None, help="pixel noise (default: config)")
     p.add_argument("--ideal", action="store_true", help="measure the exact state instead of noisy pixels")
-    p.add_argument("--duration", type=_positive_float, default=None, help="seconds (default: config)")
-    p.add_argument("--out", metavar="DIR", default=None, help="write a figure into DIR")
+    p.add_argument("--duration", type=_duration, default=None, help="seconds (default: config)")
+    p.add_argument("--out", metavar="DIR", type=_out_dir, default=None, help="write a figure into DIR")
     p.add_argument("--no-plot", action="store_true", help="no figure even with --out")
-    p.add_argument("--json", metavar="PATH", help="write the result as JSON")
+    p.add_argument("--json", metavar="PATH", type=_out_file, help="write the result as JSON")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("run", help="run the emulated lab and the workstation, record, report")
@@ -450,45 +622,50 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=("realtime", "lockstep"), default="realtime",
                    help="realtime (default): one process per lab computer; lockstep: one process, simulated clock")
     p.add_argument("--estimator", choices=ESTIMATORS, default=None, help=estimator_help)
-    p.add_argument("--duration", type=_positive_float, default=None, help="seconds (default: config)")
-    p.add_argument("--seed", type=int, default=0, help="the run's seed (default 0)")
-    p.add_argument("--out", metavar="DIR", default="out", help="recording, figure (default: out)")
-    p.add_argument("--json", metavar="PATH", help="write the report as JSON")
+    p.add_argument("--duration", type=_duration, default=None, help="seconds (default: config)")
+    p.add_argument("--seed", type=_seed, default=0, help="the run's seed (default 0)")
+    p.add_argument("--out", metavar="DIR", type=_out_dir, default="out", help="recording, figure (default: out)")
+    p.add_argument("--json", metavar="PATH", type=_out_file, help="write the report as JSON")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument("--accept-degraded", action="store_true", help=ACCEPT_HELP)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("bench", help="latency of every stage of the real-time pipeline, beside bare baselines")
     p.add_argument("config", nargs="?", default=None, help=config_help)
-    p.add_argument("--duration", type=_positive_float, default=None, help="seconds (default: config)")
-    p.add_argument("--seed", type=int, default=0, help="the run's seed (default 0)")
-    p.add_argument("--out", metavar="DIR", default="out/bench", help="(default: out/bench)")
-    p.add_argument("--json", metavar="PATH", help="write the report as JSON")
-    p.add_argument("--plot", metavar="PATH", help="PNG of the latency distributions (default: in --out)")
+    p.add_argument("--duration", type=_duration, default=None, help="seconds (default: config)")
+    p.add_argument("--seed", type=_seed, default=0, help="the run's seed (default 0)")
+    p.add_argument("--out", metavar="DIR", type=_out_dir, default="out/bench", help="(default: out/bench)")
+    p.add_argument("--json", metavar="PATH", type=_out_file, help="write the report as JSON")
+    p.add_argument("--plot", metavar="PATH", type=_out_file,
+                   help="PNG of the latency distributions (default: in --out)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument("--accept-degraded", action="store_true", help=ACCEPT_HELP)
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("soak", help="the real-time pipeline under seeded random faults; checks the books")
     p.add_argument("config", nargs="?", default=None, help=config_help)
-    p.add_argument("--duration", type=_positive_float, default=60.0, help="seconds (default 60)")
-    p.add_argument("--seed", type=int, default=0, help="the faults' seed (default 0)")
-    p.add_argument("--out", metavar="DIR", default="out/soak", help="(default: out/soak)")
-    p.add_argument("--json", metavar="PATH", help="write the report as JSON")
+    p.add_argument("--duration", type=_duration, default=60.0, help="seconds (default 60)")
+    p.add_argument("--seed", type=_seed, default=0, help="the faults' seed (default 0)")
+    p.add_argument("--out", metavar="DIR", type=_out_dir, default="out/soak", help="(default: out/soak)")
+    p.add_argument("--json", metavar="PATH", type=_out_file, help="write the report as JSON")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.set_defaults(func=cmd_soak)
 
     p = sub.add_parser("report", help="the report of a recorded run")
     p.add_argument("log", help="an MCAP recording of `rtp run`")
-    p.add_argument("--out", metavar="DIR", default=None, help="where the figure goes (default: beside the log)")
-    p.add_argument("--json", metavar="PATH", help="write the report as JSON")
+    p.add_argument("--out", metavar="DIR", type=_out_dir, default=None,
+                   help="where the figure goes (default: beside the log)")
+    p.add_argument("--json", metavar="PATH", type=_out_file, help="write the report as JSON")
+    p.add_argument("--accept-degraded", action="store_true", help=ACCEPT_HELP)
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("replay", help="re-run the workstation stages on a recording")
     p.add_argument("log", help="an MCAP recording of `rtp run`")
     p.add_argument("--estimator", choices=("recorded", *ESTIMATORS), default="recorded",
                    help="recorded (default): the one the run used; or another on the same measurements")
-    p.add_argument("--beta", type=_positive_float, default=None,
+    p.add_argument("--beta", type=_beta, default=None,
                    help="beta of Eq. 3-23 (with the recorded estimator: the lmi design at this beta)")
-    p.add_argument("--json", metavar="PATH", help="write the result as JSON")
+    p.add_argument("--json", metavar="PATH", type=_out_file, help="write the result as JSON")
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("reproduce", help="the thesis's seven sets over several seeds, beside Tables 5-1 to 5-4")
@@ -496,10 +673,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated, each run in the workstation (default: lmi,thesis, the designed and the "
                         "printed gains)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="(default: lockstep)")
-    p.add_argument("--seeds", type=int, default=5, help="seeds per set, from 0 (default 5)")
+    p.add_argument("--seeds", type=_seed_count, default=5, help="seeds per set, from 0 (default 5)")
     p.add_argument("--sets", default=None, help="comma-separated set names (default: all seven)")
-    p.add_argument("--duration", type=_positive_float, default=None, help="seconds per run (default: the set's)")
-    p.add_argument("--out", metavar="DIR", default="out/reproduce", help="(default: out/reproduce)")
+    p.add_argument("--duration", type=_duration, default=None, help="seconds per run (default: the set's)")
+    p.add_argument("--out", metavar="DIR", type=_out_dir, default="out/reproduce", help="(default: out/reproduce)")
     p.add_argument("--keep-recordings", action="store_true", help="keep every run's MCAP (about 80 MB each)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reproduce)
@@ -507,13 +684,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("compare", help="every estimator on the same lockstep recordings, beside the thesis")
     p.add_argument("--estimators", default=",".join(ESTIMATORS),
                    help=f"comma-separated (default: all: {','.join(ESTIMATORS)})")
-    p.add_argument("--seeds", type=int, default=5, help="judged seeds per set, from 100 (default 5)")
+    p.add_argument("--seeds", type=_seed_count, default=5, help="judged seeds per set, from 100 (default 5)")
     p.add_argument("--sets", default=None, help="comma-separated set names (default: all seven)")
-    p.add_argument("--duration", type=_positive_float, default=None, help="seconds per run (default: the set's)")
+    p.add_argument("--duration", type=_duration, default=None, help="seconds per run (default: the set's)")
     p.add_argument("--kc", choices=("reestimated", "calibrated"), default="reestimated",
                    help="the Kc every estimator uses; reestimated (default): by Eq. 2-15 from a calibration run of "
                         "exp1_set1, for every set, as the thesis did; calibrated: the configured one")
-    p.add_argument("--out", metavar="DIR", default="out/compare", help="(default: out/compare)")
+    p.add_argument("--out", metavar="DIR", type=_out_dir, default="out/compare", help="(default: out/compare)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_compare)
 
@@ -522,14 +699,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _number(text: str, minimum: float, strict: bool) -> float:
+def _number(text: str, minimum: float, strict: bool, maximum: float = math.inf) -> float:
+    """A finite number above ``minimum`` (or at it, unless ``strict``) and at most ``maximum``."""
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(value) or value < minimum or (strict and value == minimum):
+    if not math.isfinite(value) or value < minimum or (strict and value == minimum) or value > maximum:
         bound = f"> {minimum:g}" if strict else f">= {minimum:g}"
-        raise argparse.ArgumentTypeError(f"must be a finite number {bound}, got {text!r}")
+        top = f" and <= {maximum:g}" if math.isfinite(maximum) else ""
+        raise argparse.ArgumentTypeError(f"must be a finite number {bound}{top}, got {text!r}")
     return value
 
 
@@ -541,12 +720,101 @@ def _nonnegative_float(text: str) -> float:
     return _number(text, 0.0, strict=False)
 
 
+def _config_range(dotted: str) -> tuple[float, float, bool]:
+    """(lo, hi, lo_open) of a config key, so that an option and the key it sets accept the same numbers."""
+    section, name = dotted.split(".")
+    meta = next(f.metadata for f in dataclasses.fields(SECTIONS[section]) if f.name == name)
+    return meta["lo"], meta["hi"], meta["lo_open"]
+
+
+def _duration(text: str) -> float:
+    """--duration: seconds in the range of experiment.duration_s."""
+    lo, hi, lo_open = _config_range("experiment.duration_s")
+    return _number(text, lo, lo_open, hi)
+
+
+def _beta(text: str) -> float:
+    """--beta: a positive number within the range of observer.beta."""
+    return _number(text, 0.0, True, _config_range("observer.beta")[1])
+
+
+def _noise_px(text: str) -> float:
+    """--noise-px: the pixel noise a closed-form run adds, from 0 (none) to the top of camera.pixel_noise_px."""
+    return _number(text, 0.0, False, _config_range("camera.pixel_noise_px")[1])
+
+
+def _integer(text: str, lo: int, hi: int) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not lo <= value <= hi:
+        raise argparse.ArgumentTypeError(f"must be an integer from {lo} to {hi}, got {text!r}")
+    return value
+
+
+def _seed(text: str) -> int:
+    """--seed: 0 to MAX_SEED."""
+    return _integer(text, 0, MAX_SEED)
+
+
+def _seed_count(text: str) -> int:
+    """--seeds: 1 to MAX_SEEDS."""
+    return _integer(text, 1, MAX_SEEDS)
+
+
+def _out_dir(text: str) -> str:
+    """--out DIR: a folder that exists or can be made, in which a file can be made (checked, nothing made)."""
+    try:
+        if not text or (Path(text).exists() and not Path(text).is_dir()):
+            raise argparse.ArgumentTypeError(f"{text!r} exists and is not a folder" if text else "expected a folder")
+    except (OSError, ValueError) as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: {getattr(exc, 'strerror', None) or exc}") from None
+    problem = _folder_problem(Path(text))
+    if problem:
+        raise argparse.ArgumentTypeError(f"{text}: {problem}")
+    return text
+
+
+def _out_file(text: str) -> str:
+    """--json PATH, --plot PATH: not a folder, and (unless it is a device such as /dev/stdout) in a folder that
+    exists or can be made, in which a file can be made (checked, nothing made)."""
+    path = Path(text)
+    try:
+        if not text or path.is_dir():
+            raise argparse.ArgumentTypeError(f"{text!r} is a folder, not a file" if text else "expected a file name")
+        if path.exists() and not path.is_file():
+            return text  # a device or a pipe: written as it is
+    except (OSError, ValueError) as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: {getattr(exc, 'strerror', None) or exc}") from None
+    problem = _folder_problem(path.parent)
+    if problem:
+        raise argparse.ArgumentTypeError(f"{text}: {problem}")
+    return text
+
+
+def _one_line(text: str) -> str:
+    """``text`` with its control characters escaped (a file's bytes quoted in a message stay on its line)."""
+    return text if text.isprintable() else text.encode("unicode_escape").decode("ascii")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run ``rtp`` with ``argv`` (default: the command line); the exit status is returned, not raised (a bad
+    command line too: one line on stderr, EXIT_USAGE)."""
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # argparse: --help, or a bad command line (its one line is printed)
+        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
     try:
         return int(args.func(args))
     except UserError as exc:
-        print(f"rtp {args.command}: error: {exc}", file=sys.stderr)
+        print(f"rtp {args.command}: error: {_one_line(str(exc))}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:  # a disk full or read-only, no permission: the user's to mend, so one line
+        if exc.errno not in USER_ERRNOS or isinstance(exc, BrokenPipeError):
+            raise
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"rtp {args.command}: error: {_one_line(f'{exc.strerror or exc}{where}')}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print(f"rtp {args.command}: interrupted", file=sys.stderr)

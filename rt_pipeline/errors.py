@@ -60,6 +60,15 @@ class FrameSourceError(UserError):
     """A frame source cannot be opened or read (the message names its URL)."""
 
 
+class RecordingError(UserError):
+    """A file that is not a recording made by rtp, or one that cannot be read at all (the message names it)."""
+
+
+class LabError(UserError):
+    """The emulated lab cannot play the config: a robot cannot follow its motion or reach its layout (the
+    message names the config keys that shape it)."""
+
+
 class LaunchError(RtpError, RuntimeError):
     """A run could not start or a process failed; the message names the process."""
 

@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import re
+import stat
 import tomllib
 import types
 import typing
@@ -29,6 +32,14 @@ DEFAULT_EXPERIMENT = "exp2_set1"
 #: the estimators the workstation can run (``observer.estimator``; built by ``rt_pipeline.experiment.estimators``)
 ESTIMATORS = ("thesis", "lmi", "scheduled", "riccati", "ekf")
 #: keys this loader no longer takes, and what to write instead
+#: the most RK4 substeps an observer may take per frame (observer.substep_s against camera.frame_rate_hz)
+MAX_SUBSTEPS_PER_FRAME = 1000
+#: the largest config file read, in bytes (a config is a few kB)
+MAX_CONFIG_BYTES = 1 << 20
+#: the deepest nesting of tables and arrays in a config file: [section] key = [[matrix rows]]
+MAX_NESTING = 4
+#: the largest magnitude of a number whose field names no range
+MAX_MAGNITUDE = 1e12
 REPLACED_KEYS = {"observer.gains": "the estimator names the gains: observer.estimator = \"lmi\" (designed by "
                                    "Eq. 3-23) or \"thesis\" (the set's printed K and Y)"}
 
@@ -63,39 +74,44 @@ class ExperimentInfo:
     title: str = _f("")
     thesis_section: str = _f("")
     object: str = _f("static", choices=("static", "moving"))
-    duration_s: float = _f(9.0, lo=0.0, hi=3600.0, lo_open=True)
-    settle_s: float = _f(3.0, lo=0.0, hi=3600.0)
+    duration_s: float = _f(9.0, lo=0.1, hi=3600.0)
+    settle_s: float = _f(3.0, lo=0.0, hi=3600.0,
+                         doc="the error's RMS is over t >= settle_s: in a file, below duration_s")
 
 
 @dataclass(frozen=True, kw_only=True)
 class ThesisPreset:
     """Numbers printed in the thesis for this set (Chapter 5)."""
 
-    A: Matrix = _f(shape=(3, 3))
-    K: Matrix = _f(shape=(3, 2))
-    Y: Matrix = _f(shape=(3, 2))
-    rms_m: Vec3 = _f(shape=(3,), lo=0.0)
+    A: Matrix = _f(shape=(3, 3), lo=-1e3, hi=1e3)
+    K: Matrix = _f(shape=(3, 2), lo=-1e3, hi=1e3)
+    Y: Matrix = _f(shape=(3, 2), lo=-1e3, hi=1e3)
+    rms_m: Vec3 = _f(shape=(3,), lo=0.0, hi=10.0)
     figures: str = _f("")
-    rms_without_Kc_optimization_m: tuple[float, ...] = _f((), shape=(-3,), lo=0.0)
-    rms_with_Kc_optimization_m: tuple[float, ...] = _f((), shape=(-3,), lo=0.0)
+    rms_without_Kc_optimization_m: tuple[float, ...] = _f((), shape=(-3,), lo=0.0, hi=10.0)
+    rms_with_Kc_optimization_m: tuple[float, ...] = _f((), shape=(-3,), lo=0.0, hi=10.0)
 
 
 @dataclass(frozen=True, kw_only=True)
 class CameraConfig:
-    width_px: int = _f(640, lo=1, hi=100_000)
-    height_px: int = _f(480, lo=1, hi=100_000)
-    frame_rate_hz: float = _f(30.0, lo=0.0, hi=10_000.0, lo_open=True)
-    K_c: Matrix = _f(shape=(3, 3), doc="intrinsics the workstation uses (calibrated)")
-    K_c_true: Matrix = _f(shape=(3, 3), doc="intrinsics the emulated camera renders with (optimised)")
+    width_px: int = _f(640, lo=32, hi=8192, doc="at least the tracker's 32 px; at most 8192 (a frame is one message)")
+    height_px: int = _f(480, lo=32, hi=8192)
+    frame_rate_hz: float = _f(30.0, lo=1.0, hi=1000.0)
+    K_c: Matrix = _f(shape=(3, 3), lo=-1e5, hi=1e5,
+                     doc="intrinsics the workstation uses (calibrated): [[f, s, cx], [0, alpha f, cy], [0, 0, 1]]")
+    K_c_true: Matrix = _f(shape=(3, 3), lo=-1e5, hi=1e5,
+                          doc="intrinsics the emulated camera renders with (optimised), of the same form")
     source_url: str = _f("zenoh:rtp/camera/frame", doc="where the workstation grabs frames: zenoh:KEY (the "
                          "emulated camera), opencv:INDEX|FILE|STREAM (a real camera), folder:DIR")
-    pixel_noise_px: float = _f(0.0, lo=0.0, hi=100.0, doc="closed-form runs (rtp simulate) only")
+    pixel_noise_px: float = _f(0.3, lo=1e-3, hi=100.0,
+                               doc="the pixel noise riccati and the EKF assume (their R > 0), and the noise that "
+                                   "closed-form runs (rtp simulate) add")
     # the emulated camera's sensor model (hw_emulators.scene.renderer.SensorModel)
-    exposure_s: float = _f(0.008, lo=0.0, hi=0.033, lo_open=True)
+    exposure_s: float = _f(0.008, lo=1e-6, hi=1.0, doc="shorter than a frame period, 1 / frame_rate_hz")
     illumination_e_per_s: float = _f(0.6e6, lo=0.0, hi=1e9, doc="electrons/s an albedo-1 surface collects")
-    full_well_e: float = _f(20000.0, lo=0.0, hi=1e7, lo_open=True)
+    full_well_e: float = _f(20000.0, lo=1.0, hi=1e7)
     read_noise_e: float = _f(12.0, lo=0.0, hi=1e4)
-    gain_dn_per_e: float = _f(0.0425, lo=0.0, hi=100.0, lo_open=True)
+    gain_dn_per_e: float = _f(0.0425, lo=1e-4, hi=100.0)
     optical_blur_sigma_px: float = _f(1.2, lo=0.0, hi=10.0, doc="lens PSF, Gaussian sigma")
     sensor_noise: bool = _f(True)
     motion_blur: bool = _f(True)
@@ -111,7 +127,7 @@ class CameraMotion:
     angular_amplitude_radps: Vec3 = _f((0.0, 0.0, 0.0), shape=(3,), lo=0.0, hi=5.0)
     linear_phase_rad: Vec3 = _f((0.0, 0.0, 0.0), shape=(3,), lo=-10.0, hi=10.0)
     angular_phase_rad: Vec3 = _f((0.0, 0.0, 0.0), shape=(3,), lo=-10.0, hi=10.0)
-    period_s: float = _f(9.0, lo=0.0, hi=3600.0, lo_open=True)
+    period_s: float = _f(9.0, lo=0.1, hi=3600.0)
     figure_linear_range_mps: tuple[float, ...] = _f((), shape=(-2,), lo=-5.0, hi=5.0)
     figure_angular_range_radps: tuple[float, ...] = _f((), shape=(-2,), lo=-5.0, hi=5.0)
 
@@ -139,7 +155,7 @@ class ObjectMotion:
     direction: Vec2 = _f((1.0, 0.0), shape=(2,), lo=-1.0, hi=1.0,
                          doc="line: unit direction in the table plane, in the camera's x, y axes at t = 0")
     amplitude_m: float = _f(0.0, lo=0.0, hi=2.0, doc="line, camera_axis: back-and-forth amplitude")
-    period_s: float = _f(6.0, lo=0.0, hi=3600.0, lo_open=True, doc="line, camera_axis: period")
+    period_s: float = _f(6.0, lo=0.1, hi=3600.0, doc="line, camera_axis: period")
     radius_m: float = _f(0.0, lo=0.0, hi=2.0, doc="circle, spiral: radius at t = 0")
     radius_rate_mps: float = _f(0.0, lo=-1.0, hi=1.0, doc="spiral: d(radius)/dt")
     angular_rate_radps: float = _f(0.0, lo=-20.0, hi=20.0, doc="circle, spiral: rate of the polar angle")
@@ -178,7 +194,7 @@ class TrackerSection:
                          doc="corner: cornerSubPix after KLT, as the thesis's OpenCV pipeline; symmetry: a finer fit")
     window_px: int = _f(21, lo=5, hi=101)
     pyramid_levels: int = _f(1, lo=0, hi=5)
-    fb_threshold_px: float = _f(1.0, lo=0.0, hi=20.0, lo_open=True)
+    fb_threshold_px: float = _f(1.0, lo=0.01, hi=20.0, doc="KLT forward-backward error a track may have")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -227,7 +243,7 @@ class BoundsConfig:
 
     x1: Vec2 = _f(shape=(2,), lo=-10.0, hi=10.0)
     x2: Vec2 = _f(shape=(2,), lo=-10.0, hi=10.0)
-    depth_m: Vec2 = _f(shape=(2,), lo=0.0, hi=100.0, lo_open=True)
+    depth_m: Vec2 = _f(shape=(2,), lo=0.01, hi=100.0)
     camera_linear_max_mps: Vec3 = _f(shape=(3,), lo=0.0, hi=10.0)
     camera_angular_max_radps: Vec3 = _f(shape=(3,), lo=0.0, hi=10.0)
     object_speed_max_mps: float = _f(0.0, lo=0.0, hi=10.0)
@@ -243,7 +259,7 @@ class ObserverOptions:
                         "estimators): thesis, the UIO with the set's K and Y; lmi, with K and Y from Eq. 3-23; "
                         "scheduled; riccati; ekf")
     a_matrix: str = _f("nominal", choices=("nominal", "thesis"))
-    D: Matrix = _f(shape=(3, 1))
+    D: Matrix = _f(shape=(3, 1), lo=-1e3, hi=1e3)
     beta: float | str = _f(0.02, lo=0.0, hi=1e3, doc="a number, or 'derived' for sqrt(gamma1^2 + ||A||^2)")
     uub: bool = _f(False)
     uub_decoupling: str = _f("slower_axis", choices=("slower_axis", "D"),
@@ -251,17 +267,19 @@ class ObserverOptions:
                                  "decouples and the EKF random-walks; slower_axis: the one the camera moves slower "
                                  "along, so the depth rides on the faster parallax; D: as D says")
     decay_rate_per_s: float = _f(0.0, lo=0.0, hi=100.0)
-    lmi_margin: float = _f(1e-6, lo=0.0, hi=1.0, lo_open=True)
-    substep_s: float = _f(1.0 / 300.0, lo=0.0, hi=1.0, lo_open=True)
+    lmi_margin: float = _f(1e-6, lo=1e-12, hi=1.0)
+    substep_s: float = _f(1.0 / 300.0, lo=1e-5, hi=1.0,
+                          doc=f"RK4 substep: at most a frame period, at least 1 / {MAX_SUBSTEPS_PER_FRAME} of one")
     measurement_hold: str = _f("linear", choices=("linear", "zoh"))
     initial_depth_m: float = _f(1.4, lo=0.0, hi=100.0, lo_open=True)
     clamp_depth: bool = _f(True, doc="project x3_hat onto bounds.depth_m (Assumption 2.3) after each update")
-    velocity_stale_s: float = _f(0.15, lo=0.0, hi=60.0, lo_open=True,
+    velocity_stale_s: float = _f(0.15, lo=1e-3, hi=60.0,
                                  doc="no valid velocity frame for this long: the velocity source is stale")
     on_stale_velocity: str = _f("hold", choices=("hold", "predict"),
                                 doc="hold: freeze the estimate; predict: integrate with the last velocity")
-    max_measurement_gap_s: float = _f(0.25, lo=0.0, hi=60.0, lo_open=True,
-                                      doc="longer without a tracked frame: restart from the held depth estimate")
+    max_measurement_gap_s: float = _f(0.25, lo=1e-3, hi=60.0,
+                                      doc="longer without a tracked frame: restart from the held depth estimate "
+                                          "(longer than a frame period)")
     velocity_wait_s: float = _f(0.06, lo=0.0, hi=1.0,
                                 doc="a frame waits at most this long for a velocity sample at or after its "
                                     "exposure time (to interpolate, not hold); 0: never waits")
@@ -274,6 +292,23 @@ class FaultsConfig:
     black_frame, resolution, marker_out_of_view."""
 
     schedule: str = _f("", doc='e.g. "black_frame 4.0 4.3; velocity_dropout 6 6.5"')
+
+
+@dataclass(frozen=True, kw_only=True)
+class VerdictConfig:
+    """When a run counts as done (``ok``), degraded or failed (``rt_pipeline.study.verdict``). Shares are of the
+    frames the workstation received; a run with no velocity or no tracked frame has failed whatever these say."""
+
+    min_tracked_share: float = _f(0.95, lo=0.0, hi=1.0, doc="fewer frames tracked: degraded")
+    max_stale_share: float = _f(0.05, lo=0.0, hi=1.0, doc="more frames whose velocity was stale: degraded")
+    max_held_frames: int = _f(0, lo=0, hi=10**9, doc="more frames whose estimate was held: degraded")
+    max_restarts: int = _f(0, lo=0, hi=10**9, doc="more restarts of the estimator (after a hold or a gap): degraded")
+    max_missed_per_1000: float = _f(10.0, lo=0.0, hi=1000.0,
+                                    doc="a real-time loop missing more of its periods (per 1000): degraded")
+    max_frame_latency_periods: float = _f(6.0, lo=0.0, hi=1e6, lo_open=True,
+                                          doc="p99 of exposure-to-received above this many frame periods: degraded")
+    max_tracking_rms_px: float = _f(2.0, lo=0.0, hi=1e6, lo_open=True,
+                                    doc="tracking error against the true projection (emulated runs): degraded")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -292,6 +327,7 @@ class ExperimentConfig:
     link: LinkConfig
     realtime: RealtimeConfig
     faults: FaultsConfig = dataclasses.field(default_factory=FaultsConfig)
+    verdict: VerdictConfig = dataclasses.field(default_factory=VerdictConfig)
     thesis: ThesisPreset | None = None
 
     def to_dict(self) -> dict[str, Any]:
@@ -317,6 +353,7 @@ SECTIONS: dict[str, type] = {
     "link": LinkConfig,
     "realtime": RealtimeConfig,
     "faults": FaultsConfig,
+    "verdict": VerdictConfig,
 }
 OPTIONAL_SECTIONS = {"thesis"}
 
@@ -337,6 +374,8 @@ def _number(file: str, key: str, value: Any, meta: dict, integer: bool = False) 
         raise ConfigError(file, key, "integer too large") from None
     if not finite:
         raise ConfigError(file, key, f"must be finite, got {value!r}")
+    if abs(value) > MAX_MAGNITUDE and meta.get("lo") is None and meta.get("hi") is None:
+        raise ConfigError(file, key, f"{value!r} is out of range (allowed: magnitude at most {MAX_MAGNITUDE:g})")
     lo, hi = meta.get("lo"), meta.get("hi")
     too_low = lo is not None and (value <= lo if meta.get("lo_open") else value < lo)
     if too_low or (hi is not None and value > hi):
@@ -409,18 +448,66 @@ def _build(file: str, section: str, cls: type, table: Any) -> Any:
     return cls(**kwargs)
 
 
+def _file_kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
 def _read_toml(path: Path, origin: str) -> dict:
+    """The TOML tables of ``path``. ``ConfigError`` (against ``origin`` when the file cannot be had, else against
+    the file) unless it is a regular file of at most ``MAX_CONFIG_BYTES`` bytes of UTF-8 TOML: a FIFO, a device
+    or a directory is refused by its ``stat``, before a read could wait for a writer or never end; nesting
+    deeper than the parser can follow is refused too."""
     try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
+        mode = os.stat(path).st_mode
+        if not stat.S_ISREG(mode):
+            raise ConfigError(origin, "", f"is {_file_kind(mode)}, not a TOML file: {path}")
+        # O_NONBLOCK: were the path swapped for a FIFO since the stat, the open would not wait for a writer
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+        with os.fdopen(fd, "rb") as fh:
+            mode = os.fstat(fd).st_mode
+            if not stat.S_ISREG(mode):
+                raise ConfigError(origin, "", f"is {_file_kind(mode)}, not a TOML file: {path}")
+            os.set_blocking(fd, True)
+            raw = fh.read(MAX_CONFIG_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(origin, "", f"file not found: {path}") from None
-    except IsADirectoryError:
-        raise ConfigError(origin, "", f"is a directory, not a TOML file: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(path, "", f"not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ConfigError(origin, "", f"cannot read {path}: {exc.strerror or exc}") from None
+    except ConfigError:
+        raise
+    except ValueError as exc:  # a NUL byte in the name
+        raise ConfigError(origin, "", f"not a usable file name: {exc}") from None
+    if len(raw) > MAX_CONFIG_BYTES:
+        raise ConfigError(path, "", f"larger than {MAX_CONFIG_BYTES} bytes: not an experiment config")
+    try:
+        return tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError:
         raise ConfigError(path, "", "not valid TOML: the file is not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(path, "", f"not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(path, "", f"arrays or tables nested too deeply to parse (a config nests at most "
+                                    f"{MAX_NESTING} levels: [section] key = [[row], ...])") from None
+
+
+def _too_deep(value: Any, depth: int) -> str | None:
+    """The dotted key (with [index]) of the first value nested deeper than ``MAX_NESTING``, None if none is."""
+    if not isinstance(value, dict | list):
+        return None
+    if depth > MAX_NESTING:
+        return ""
+    items = value.items() if isinstance(value, dict) else ((f"[{i}]", v) for i, v in enumerate(value))
+    for name, child in items:
+        below = _too_deep(child, depth + 1)
+        if below is not None:
+            name = str(name)
+            join = "" if not below or below.startswith("[") else "."
+            return name + join + below
+    return None
 
 
 def _merged_tables(path: Path, depth: int = 0) -> tuple[dict, dict[str, str]]:
@@ -428,6 +515,10 @@ def _merged_tables(path: Path, depth: int = 0) -> tuple[dict, dict[str, str]]:
     if depth > 8:
         raise ConfigError(path, "base", "more than 8 nested base files (is there a cycle?)")
     data = _read_toml(path, str(path))
+    deep = _too_deep(data, 1)
+    if deep is not None:
+        raise ConfigError(path, deep, f"nested more than {MAX_NESTING} levels deep (the deepest value of a config "
+                                      "is a matrix: [section] key = [[row], ...])")
     origin: dict[str, str] = {}
     merged: dict = {}
     base = data.pop("base", None)
@@ -436,11 +527,13 @@ def _merged_tables(path: Path, depth: int = 0) -> tuple[dict, dict[str, str]]:
             raise ConfigError(path, "base", f"expected a file name, got {base!r}")
         try:
             base_path = (path.parent / base).resolve()
-            found = base_path.is_file()
-        except (OSError, ValueError) as exc:
+            mode = base_path.stat().st_mode
+        except FileNotFoundError:
+            raise ConfigError(path, "base", f"base file not found: {base_path}") from None
+        except (OSError, ValueError, RuntimeError) as exc:
             raise ConfigError(path, "base", f"not a usable file name: {exc}") from None
-        if not found:
-            raise ConfigError(path, "base", f"base file not found: {base_path}")
+        if not stat.S_ISREG(mode):
+            raise ConfigError(path, "base", f"the base file is {_file_kind(mode)}, not a TOML file: {base_path}")
         merged, origin = _merged_tables(base_path, depth + 1)
     for section, table in data.items():
         if section not in SECTIONS:
@@ -508,6 +601,36 @@ def _cross_check(cfg: ExperimentConfig, origin: dict[str, str]) -> None:
         parse_fault_schedule(cfg.faults.schedule)
     except ValueError as exc:
         fail("faults.schedule", str(exc))
+    e, cam, o = cfg.experiment, cfg.camera, cfg.observer
+    # a file's rule: a config made by code (origin empty: config_from_dict) may be a run shortened on purpose
+    # (--duration, a test) that ends before it settles; its RMS is then n/a
+    if origin and not e.settle_s < e.duration_s:
+        fail("experiment.settle_s", f"{e.settle_s:g} s is not below experiment.duration_s {e.duration_s:g} s "
+                                    "(the error's RMS is taken over t >= settle_s)")
+    period = 1.0 / cam.frame_rate_hz
+    at_rate = f"the frame period at camera.frame_rate_hz {cam.frame_rate_hz:g} is {period:.4g} s"
+    if not cam.exposure_s < period:
+        fail("camera.exposure_s", f"{cam.exposure_s:g} s is not shorter than a frame period ({at_rate})")
+    if o.substep_s > period * (1.0 + 1e-9):
+        fail("observer.substep_s", f"{o.substep_s:g} s is longer than a frame period ({at_rate})")
+    if period / o.substep_s > MAX_SUBSTEPS_PER_FRAME * (1.0 + 1e-9):
+        fail("observer.substep_s", f"{o.substep_s:g} s makes {period / o.substep_s:.0f} RK4 substeps a frame "
+                                   f"({at_rate}); at most {MAX_SUBSTEPS_PER_FRAME}: at least "
+                                   f"{period / MAX_SUBSTEPS_PER_FRAME:.3g} s")
+    if not o.max_measurement_gap_s > period:
+        fail("observer.max_measurement_gap_s", f"{o.max_measurement_gap_s:g} s is not longer than a frame period "
+                                               f"({at_rate}): every frame would restart the estimator")
+    for name in ("K_c", "K_c_true"):
+        problem = _intrinsics_problem(getattr(cam, name))
+        if problem:
+            fail(f"camera.{name}", problem)
+    if cfg.tracker.window_px >= min(cam.width_px, cam.height_px):
+        fail("tracker.window_px", f"{cfg.tracker.window_px} px is not smaller than the image "
+                                  f"({cam.width_px} x {cam.height_px} px)")
+    for device in ("puma", "two_link", "camera"):
+        module = getattr(cfg.devices, device)
+        if module != "external" and not _MODULE_NAME.fullmatch(module):
+            fail(f"devices.{device}", f"{module!r} is neither 'external' nor a Python module name (a.b.c)")
     b = cfg.bounds
     for key, (lo, hi) in (("bounds.x1", b.x1), ("bounds.x2", b.x2), ("bounds.depth_m", b.depth_m)):
         if not lo < hi:
@@ -519,6 +642,10 @@ def _cross_check(cfg: ExperimentConfig, origin: dict[str, str]) -> None:
         fail("observer.estimator", "'thesis' needs a [thesis] section with A, K and Y")
     if cfg.observer.a_matrix == "thesis" and cfg.thesis is None:
         fail("observer.a_matrix", "'thesis' needs a [thesis] section with A, K and Y")
+    if not b.depth_m[0] <= cfg.scene.camera_height_m <= b.depth_m[1]:
+        fail("scene.camera_height_m",
+             f"{cfg.scene.camera_height_m} m is outside bounds.depth_m {list(b.depth_m)}: the target's depth at "
+             "t = 0 (Assumption 2.3)")
     if not b.depth_m[0] <= cfg.observer.initial_depth_m <= b.depth_m[1]:
         fail("observer.initial_depth_m",
              f"{cfg.observer.initial_depth_m} is outside bounds.depth_m {list(b.depth_m)} (Assumption 2.3)")
@@ -558,6 +685,20 @@ def _cross_check(cfg: ExperimentConfig, origin: dict[str, str]) -> None:
                                    f"{b.object_speed_max_mps} (Assumption 2.1)")
     if om.kind == "spiral" and om.radius_m + om.radius_rate_mps * cfg.experiment.duration_s < 0:
         fail("object_motion.radius_rate_mps", "the spiral's radius becomes negative before the end of the run")
+
+
+_MODULE_NAME = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
+
+
+def _intrinsics_problem(K: Matrix) -> str:
+    """What keeps ``K`` from being a camera matrix [[f, s, cx], [0, alpha f, cy], [0, 0, 1]] with focal lengths
+    of at least 1 px ("" when nothing does)."""
+    (f, _s, _cx), (below, af, _cy), last = K
+    if below != 0.0 or tuple(last) != (0.0, 0.0, 1.0):
+        return f"must be [[f, s, cx], [0, alpha f, cy], [0, 0, 1]], got {[list(row) for row in K]}"
+    if not (f >= 1.0 and af >= 1.0):
+        return f"focal lengths f = {f:g} px and alpha f = {af:g} px must be at least 1 px"
+    return ""
 
 
 def object_peak_speed(om: ObjectMotion, duration_s: float) -> float:

@@ -23,8 +23,10 @@ import contextlib
 import dataclasses
 import fcntl
 import json
+import os
 import pickle
 import queue
+import stat
 import struct
 import subprocess
 import sys
@@ -32,14 +34,16 @@ import threading
 from collections import defaultdict
 from collections.abc import Collection, Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, BinaryIO
 
 import orjson
+from mcap.exceptions import EndOfFile
 from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.records import Metadata
 from mcap.stream_reader import StreamReader
 
-from rt_pipeline.errors import WireError
+from rt_pipeline.errors import RecordingError, WireError
+from rt_pipeline.io.mcap_writer import MAGIC as MCAP_MAGIC
 from rt_pipeline.io.mcap_writer import McapWriter
 from rt_pipeline.wire.messages import FrameHeader, RobotState, decode, robot_state_values
 
@@ -387,21 +391,52 @@ def _writer_main(path: str) -> int:
 
 @dataclasses.dataclass
 class Recording:
-    """A recording read back: messages per topic (JSON dicts, in order), metadata."""
+    """A recording read back: messages per topic (JSON dicts, in order), metadata. ``truncated`` says in a few
+    words why the file ends early ("" when it is whole, ``complete`` then True): its messages are those of the
+    chunks before the cut, its metadata the records before it."""
 
     path: Path
     topics: dict[str, list[dict]]
     log_times: dict[str, list[int]]
     metadata: dict[str, dict[str, Any]]
     complete: bool
+    truncated: str = ""
 
     @property
     def config(self) -> dict:
-        return json.loads(self.metadata["rtp.config"]["json"])
+        """The resolved config the run recorded ("rtp.config") as plain data: a JSON object whose entries are
+        tables (``source`` a string, ``thesis`` possibly null). ``RecordingError`` when it is missing or not
+        that shape. Its values are not checked here: ``rt_pipeline.experiment.config.config_from_dict`` does."""
+        entry = self.metadata.get("rtp.config")
+        if entry is None:
+            if self.truncated:
+                raise RecordingError(f"{self.path}: no rtp.config metadata before the cut ({self.truncated})")
+            raise RecordingError(f"{self.path}: no rtp.config metadata: not a recording made by rtp")
+        text = entry.get("json")
+        if not isinstance(text, str):
+            raise RecordingError(f"{self.path}: rtp.config metadata has no 'json' entry")
+        try:
+            cfg = json.loads(text)
+        except (ValueError, RecursionError) as exc:
+            raise RecordingError(f"{self.path}: rtp.config is not valid JSON ({_first_line(exc)})") from None
+        if not isinstance(cfg, dict):
+            raise RecordingError(f"{self.path}: rtp.config is a JSON {type(cfg).__name__}, not an object of tables")
+        bad = [k for k, v in cfg.items() if not (isinstance(v, dict) or v is None or k == "source")]
+        if bad:
+            raise RecordingError(f"{self.path}: rtp.config: {bad[0]!r} is not a table")
+        return cfg
 
     @property
     def run(self) -> dict:
-        return {k: json.loads(v) for k, v in self.metadata.get("rtp.run", {}).items()}
+        """The run's facts ("rtp.run": mode, seed, counters ...); {} when the file has none (a cut one).
+        ``RecordingError`` when a value is not JSON."""
+        out = {}
+        for key, value in self.metadata.get("rtp.run", {}).items():
+            try:
+                out[key] = json.loads(value)
+            except (TypeError, ValueError, RecursionError) as exc:
+                raise RecordingError(f"{self.path}: rtp.run {key!r} is not valid JSON ({_first_line(exc)})") from None
+        return out
 
     def frames(self, topic: str = "rtp/camera/frame") -> Iterator[tuple[dict, np.ndarray]]:
         """(record, grey image) for each recorded frame (sensor_msgs/msg/Image, mono8)."""
@@ -416,17 +451,79 @@ class Recording:
 FRAME_TOPIC = "rtp/camera/frame"
 
 
+def _first_line(exc: BaseException, limit: int = 120) -> str:
+    text = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _file_kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def _open_recording(path: Path) -> BinaryIO:
+    """The file opened for reading, or ``RecordingError``: it must be a regular file (a FIFO, a device or a folder
+    is refused by its ``stat``, before any read could wait or never end) that starts with the MCAP magic."""
+    try:
+        kind = os.stat(path).st_mode
+        if not stat.S_ISREG(kind):
+            raise RecordingError(f"{path}: {_file_kind(kind)}, not a recording (an MCAP file)")
+        # O_NONBLOCK: were the path swapped for a FIFO since the stat, the open would not wait for a writer
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except FileNotFoundError:
+        raise RecordingError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot open: {exc.strerror}") from None
+    fh = os.fdopen(fd, "rb")
+    try:
+        kind = os.fstat(fd).st_mode
+        if not stat.S_ISREG(kind):
+            raise RecordingError(f"{path}: {_file_kind(kind)}, not a recording (an MCAP file)")
+        os.set_blocking(fd, True)
+        head = fh.read(len(MCAP_MAGIC))
+        if head != MCAP_MAGIC:
+            if not head:
+                raise RecordingError(f"{path}: an empty file, not a recording (an MCAP file)")
+            if MCAP_MAGIC.startswith(head):
+                raise RecordingError(f"{path}: cut short within its first {len(MCAP_MAGIC)} bytes")
+            raise RecordingError(f"{path}: not an MCAP file (it does not start with the MCAP magic)")
+        fh.seek(0)
+    except OSError as exc:
+        fh.close()
+        raise RecordingError(f"{path}: cannot read: {exc.strerror}") from None
+    except BaseException:
+        fh.close()
+        raise
+    return fh
+
+
+def _cut_reason(exc: Exception, messages: int) -> str:
+    if isinstance(exc, EndOfFile | struct.error):
+        return f"cut short after {messages} messages: the file ends inside a record"
+    return f"cut short after {messages} messages: {_first_line(exc, 80)}"
+
+
 def read_recording(path: str | Path, skip: Collection[str] = ()) -> Recording:
-    """Every message of an MCAP file written by ``Recorder``, also of one cut short by a crash. The topics in
-    ``skip`` are counted, not decoded: their messages are None (``skip=(FRAME_TOPIC,)`` reads a 60 s run's
-    books and estimates in a fraction of the time; the frames are 95 % of the file)."""
+    """Every message of an MCAP file written by ``Recorder``, also of one cut short by a crash (``truncated`` then
+    says so, and the messages are those of the chunks before the cut). The topics in ``skip`` are counted, not
+    decoded: their messages are None (``skip=(FRAME_TOPIC,)`` reads a 60 s run's books and estimates in a
+    fraction of the time; the frames are 95 % of the file).
+
+    ``RecordingError`` (one line naming the file) for a path that is missing, not a regular file (a FIFO, a
+    device, a folder: refused without reading) or not an MCAP file; ``Recording.config`` raises it for a file
+    without a usable "rtp.config" (an MCAP not made by rtp, or one cut short before it). The config's values are
+    not checked here (``rt_pipeline.experiment.config.config_from_dict`` does)."""
     path = Path(path)
     topics: dict[str, list[dict]] = defaultdict(list)
     log_times: dict[str, list[int]] = defaultdict(list)
     metadata: dict[str, dict[str, Any]] = {}
-    complete = True
-    with path.open("rb") as fh:
+    truncated = ""
+    with _open_recording(path) as fh:
         reader = NonSeekingReader(fh, validate_crcs=True)
+        count = 0
         try:
             # in file order: the library's default (log-time order) sorts the whole file first, and a file cut
             # short would then give nothing at all; a channel's messages are in the file as they were added
@@ -439,24 +536,25 @@ def read_recording(path: str | Path, skip: Collection[str] = ()) -> Recording:
                     record = orjson.loads(message.data)
                 topics[channel.topic].append(record)
                 log_times[channel.topic].append(message.log_time)
-        except Exception:  # a truncated file (a crashed run) ends where its data ends
-            complete = False
-    metadata = _indexed_metadata(path) if complete else {}
-    if not metadata:  # no summary to seek by (a cut file): read the records from the start
-        with path.open("rb") as fh:
+                count += 1
+        except Exception as exc:  # a truncated file (a crashed run) ends where its data ends
+            truncated = _cut_reason(exc, count)
+        metadata = {} if truncated else _indexed_metadata(fh)
+        if not metadata:  # no summary to seek by (a cut file): read the records from the start
+            fh.seek(0)
             try:
                 for record in _metadata_records(fh):
                     metadata[record.name] = dict(record.metadata)
-            except Exception:  # the same: metadata up to the cut
-                complete = False
-    return Recording(path, dict(topics), dict(log_times), metadata, complete)
+            except Exception as exc:  # the same: metadata up to the cut
+                truncated = truncated or _cut_reason(exc, count)
+    return Recording(path, dict(topics), dict(log_times), metadata, not truncated, truncated)
 
 
-def _indexed_metadata(path: Path) -> dict[str, dict[str, Any]]:
+def _indexed_metadata(fh: BinaryIO) -> dict[str, dict[str, Any]]:
     """The metadata of a complete file through its summary's index (a seek, not a second pass over the data)."""
     try:
-        with path.open("rb") as fh:
-            return {m.name: dict(m.metadata) for m in SeekingReader(fh).iter_metadata()}
+        fh.seek(0)
+        return {m.name: dict(m.metadata) for m in SeekingReader(fh).iter_metadata()}
     except Exception:
         return {}
 
