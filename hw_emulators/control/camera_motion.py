@@ -22,9 +22,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
+from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError, Trajectory
 
 from hw_emulators.models import puma560
+from rt_pipeline.errors import LabError
 
 Twist = Callable[[float], Sequence[float]]
 
@@ -147,8 +148,18 @@ def solve_pose(T_target: np.ndarray, q_guess: Sequence[float], tool: puma560.Too
 def plan_camera_motion(twist: Twist, duration_s: float, T_start: np.ndarray, q_guess: Sequence[float],
                        tool: puma560.ToolTransform, dt: float = 1e-3, limits: RampLimits | None = None
                        ) -> CameraMotionPlan:
-    """The full plan (pre-roll, profile, post-roll) for a camera twist profile u(t), t in [0, duration_s]."""
-    limits = limits or RampLimits()
+    """The full plan (pre-roll, profile, post-roll) for a camera twist profile u(t), t in [0, duration_s].
+    ``LabError`` when the PUMA cannot follow it (no joint solution for the start pose, ramps beyond the limits)."""
+    try:
+        return _plan(twist, duration_s, T_start, q_guess, tool, dt, limits or RampLimits())
+    except (ValueError, RuckigError) as exc:
+        text = (str(exc).strip().splitlines() or [type(exc).__name__])[-1].replace("[ruckig] ", "ruckig: ")
+        raise LabError(f"the PUMA cannot follow this camera motion (camera_motion, scene.camera_height_m, "
+                       f"lab.camera_path_centre_m): {text}") from None
+
+
+def _plan(twist: Twist, duration_s: float, T_start: np.ndarray, q_guess: Sequence[float],
+          tool: puma560.ToolTransform, dt: float, limits: RampLimits) -> CameraMotionPlan:
     q0 = solve_pose(T_start, q_guess, tool)
     n = int(round(duration_s / dt))
     q = np.empty((n + 1, 6))

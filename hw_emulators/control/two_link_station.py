@@ -17,6 +17,7 @@ from hw_emulators.control.target_trajectory import JointTrajectory
 from hw_emulators.models import two_link
 from hw_emulators.models.compiled import kernel
 from hw_emulators.models.two_link import rk4_kernel, tip_kernel
+from rt_pipeline.errors import LabError
 
 
 @dataclass(frozen=True)
@@ -30,14 +31,19 @@ class TwoLinkStationConfig:
 class TwoLinkStation(StationBook):
     """Plant + encoder + RISE following a target path; ``update(t)`` with t on the experiment's clock.
 
-    The reference starts at rest at ``-ramp_time_s`` (``start_time``): run ``update`` from there.
+    The reference starts at rest at ``-ramp_time_s`` (``start_time``): run ``update`` from there. ``LabError`` when
+    the arm cannot reach the path's start.
     """
 
     def __init__(self, config: TwoLinkStationConfig, params: two_link.TwoLinkParameters, path: object) -> None:
         self.config = config
         self.params = params
         self.start_time = -config.ramp_time_s
-        self.trajectory = JointTrajectory(path, params, config.elbow, config.ramp_time_s, self.start_time)
+        try:
+            self.trajectory = JointTrajectory(path, params, config.elbow, config.ramp_time_s, self.start_time)
+        except ValueError as exc:
+            raise LabError(f"the two-link robot cannot carry the target from its start (lab.two_link_base_offset_m, "
+                           f"scene.target_start_in_camera_m, object_motion): {exc}") from None
         q0 = self.trajectory.initial_joint_position
         self.plant = two_link.TwoLinkPlant(params, dt=config.dt, q0=q0)
         self.encoder = Encoder(config.counts_per_revolution)

@@ -49,6 +49,23 @@ def make_estimator(cfg: ExperimentConfig, name: str | None = None) -> Estimator:
     return build(cfg)
 
 
+def gains_description(cfg: ExperimentConfig, name: str | None = None) -> str:
+    """One line: where the estimator ``name``'s (default: ``observer.estimator``) gains come from, with the
+    config's options that shape them."""
+    name = name or cfg.observer.estimator
+    o = cfg.observer
+    beta = o.beta if isinstance(o.beta, str) else f"{o.beta:g}"
+    axis = "xy"[0 if decoupled_D(cfg)[0][0] else 1]
+    return {
+        "thesis": "the set's printed K and Y of Section 5.2",
+        "lmi": f"K and Y from the LMI of Eq. 3-23, A {o.a_matrix}, beta {beta}{', UUB' if o.uub else ''}",
+        "scheduled": f"gains scheduled on the measured velocities over the motion's box, beta {beta}",
+        "riccati": f"K(t) from the Riccati equation of the decoupled error system, {cfg.camera.pixel_noise_px:g} px "
+                   f"noise, unknown input along image {axis}",
+        "ekf": f"no gains: the EKF's own covariance, {cfg.camera.pixel_noise_px:g} px noise",
+    }[name]
+
+
 def _uio(cfg: ExperimentConfig, gains: ObserverMatrices | GainPolicy) -> UnknownInputObserver:
     o = cfg.observer
     return UnknownInputObserver(gains, substep_s=o.substep_s, hold=o.measurement_hold,

@@ -8,6 +8,7 @@ be judged without the emulated lab.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -17,6 +18,7 @@ from rt_pipeline.core.metrics import rms_per_axis, time_to_converge
 from rt_pipeline.core.model import synthetic as syn
 from rt_pipeline.core.model.perspective import normalise, project
 from rt_pipeline.core.observers.interface import Estimator, ObserverStatus
+from rt_pipeline.errors import ConfigError
 from rt_pipeline.experiment.config import ExperimentConfig
 from rt_pipeline.experiment.estimators import make_estimator
 
@@ -92,7 +94,12 @@ def run_synthetic(cfg: ExperimentConfig, estimator: Estimator | None = None, see
     point = make_point(cfg, camera)
     n = math.floor(duration * cfg.camera.frame_rate_hz + 1e-9) + 1
     times = np.arange(n) / cfg.camera.frame_rate_hz
-    truth = syn.sample(camera, point, times)
+    try:
+        truth = syn.sample(camera, point, times)
+    except ValueError:  # Z <= 0 somewhere: the camera passes the table plane or turns away from the target
+        raise ConfigError(cfg.source, "camera_motion", "the target does not stay in front of the camera over the "
+                          f"run ({duration:g} s): the motion takes the camera through the table plane or turns it "
+                          "away") from None
     if ideal:
         y = truth.x[:, :2].copy()
         noise = 0.0
@@ -112,3 +119,87 @@ def run_synthetic(cfg: ExperimentConfig, estimator: Estimator | None = None, see
         if status[k] >= ObserverStatus.OK:
             r_hat[k] = observer.position
     return SyntheticRun(times, truth.r, r_hat, truth.u, status, cfg.experiment.settle_s, noise)
+
+
+#: the estimator a prediction assumes: the project's default, the best the pipeline runs on a given motion
+PREDICTION_ESTIMATOR = "riccati"
+#: a prediction covers the run's duration, up to this (s): long enough to tell a weakly observable motion
+PREDICTION_HORIZON_S = 60.0
+#: converged: below the threshold and held there this long (s)
+HOLD_S = 1.0
+
+
+@dataclass(frozen=True)
+class ConvergencePrediction:
+    """How fast the depth can converge on the config's nominal motion, before a run (``predict_convergence``).
+
+    ``time_to_5cm_s``/``time_to_2cm_s``: when |e| comes below 5 cm / 2 cm and stays there for ``HOLD_S`` (or to
+    the end): the convergence of the initial depth error (None: not within the horizon; whether it stays there to
+    the end is the run's steady state);
+    ``rate_per_s``: the mean exponential rate ln(|e(0)| / 5 cm) / time_to_5cm_s (None when 5 cm is not reached);
+    ``final_error_m``: |e| at the end of the horizon (the run's duration, at most ``PREDICTION_HORIZON_S``)."""
+
+    estimator: str
+    pixel_noise_px: float
+    horizon_s: float
+    initial_error_m: float
+    final_error_m: float
+    time_to_5cm_s: float | None
+    time_to_2cm_s: float | None
+    rate_per_s: float | None
+    duration_s: float
+
+    @property
+    def too_slow(self) -> bool:
+        """5 cm is not reached within the run's duration: the depth is barely observable on this motion."""
+        return self.time_to_5cm_s is None or self.time_to_5cm_s > self.duration_s
+
+    def text(self) -> str:
+        if self.time_to_5cm_s is None:
+            when = f"not within {self.horizon_s:g} s"
+        else:
+            rate = f" (mean rate {self.rate_per_s:.2f} 1/s)" if self.rate_per_s is not None else ""
+            when = f"from {self.time_to_5cm_s:.2f} s{rate}"
+        return (f"predicted depth convergence ({self.estimator}, nominal motion, {self.pixel_noise_px:g} px noise): "
+                f"|e| {self.initial_error_m:.3f} m -> {self.final_error_m:.4f} m by {self.horizon_s:g} s; "
+                f"below 5 cm {when}")
+
+    def to_dict(self) -> dict:
+        return {"estimator": self.estimator, "pixel_noise_px": self.pixel_noise_px, "horizon_s": self.horizon_s,
+                "initial_error_m": self.initial_error_m, "final_error_m": self.final_error_m,
+                "time_to_5cm_s": self.time_to_5cm_s, "time_to_2cm_s": self.time_to_2cm_s,
+                "rate_per_s": self.rate_per_s, "duration_s": self.duration_s, "too_slow": self.too_slow}
+
+
+def predict_convergence(cfg: ExperimentConfig) -> ConvergencePrediction:
+    """The default estimator on the config's closed-form motion with its pixel noise (``camera.pixel_noise_px``)
+    and intrinsics mismatch (``run_synthetic``, seed 0), over the run's duration (at most
+    ``PREDICTION_HORIZON_S``): how fast the configured velocities make the depth observable. Raises
+    ``EstimatorUnavailableError`` where the default estimator cannot be built for the config, ``ConfigError`` where
+    the target does not stay in front of the camera."""
+    duration = cfg.experiment.duration_s
+    horizon = min(duration, PREDICTION_HORIZON_S)
+    short = _with_duration(cfg, horizon)
+    run = run_synthetic(short, make_estimator(short, PREDICTION_ESTIMATOR), seed=0)
+    e = np.linalg.norm(run.error, axis=1)
+    e = np.where(np.isfinite(e), e, np.inf)
+
+    def reached(threshold: float) -> float | None:
+        """First frame from which |e| stays below the threshold for HOLD_S (or to the end of the horizon)."""
+        above = np.flatnonzero(~(e < threshold))
+        for k in range(len(e)):
+            later = above[above >= k]
+            if e[k] < threshold and (later.size == 0 or run.t[later[0]] - run.t[k] >= HOLD_S):
+                return float(run.t[k])
+        return None
+
+    t5, t2 = reached(0.05), reached(0.02)
+    rate = math.log(e[0] / 0.05) / t5 if t5 and e[0] > 0.05 and math.isfinite(e[0]) else None
+    return ConvergencePrediction(PREDICTION_ESTIMATOR, run.pixel_noise_px, horizon, float(e[0]), float(e[-1]),
+                                 t5, t2, rate, duration)
+
+
+def _with_duration(cfg: ExperimentConfig, duration_s: float) -> ExperimentConfig:
+    if duration_s == cfg.experiment.duration_s:
+        return cfg
+    return dataclasses.replace(cfg, experiment=dataclasses.replace(cfg.experiment, duration_s=duration_s))

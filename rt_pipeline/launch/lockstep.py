@@ -123,7 +123,8 @@ def run_lockstep(cfg: ExperimentConfig, seed: int = 0, log: list | None = None, 
     decoder = workstation.velocities.decoder
     counters = {"steps": dict(runtime.steps), "published": dict(bus.published),
                 "frames_received": workstation.counters.frames, "crc_errors": decoder.crc_errors,
-                "sequence_gaps": decoder.sequence_gaps, "framing_errors": decoder.framing_errors}
+                "sequence_gaps": decoder.sequence_gaps, "framing_errors": decoder.framing_errors,
+                "decoder": decoder.counters(), "workstation": workstation.counters.books()}
     if faults:
         counters["injected"] = {**frames.injected, **velocities.injected}
     if recorder is not None:

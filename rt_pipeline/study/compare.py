@@ -96,7 +96,8 @@ def compare(sets: list[str], seeds: int, names: tuple[str, ...], out_dir, durati
                         continue
                     a = run.scored(base)
                     rows.setdefault((name, est), []).append(
-                        {"rms": a.rms_m, "t5": a.time_to(0.05), "t2": a.time_to(0.02), "us": run.update_us})
+                        {"rms": a.rms_m, "t5": _seconds(a.time_to(0.05)), "t2": _seconds(a.time_to(0.02)),
+                         "us": run.update_us})
                     if k == 0:
                         curves.setdefault(name, {})[est] = (a.t_s, np.linalg.norm(a.error, axis=1))
                 path.unlink()
@@ -106,9 +107,18 @@ def compare(sets: list[str], seeds: int, names: tuple[str, ...], out_dir, durati
     return _markdown(sets, names, seeds, rows, notes, figures, kc_note)
 
 
+def _seconds(t: float | None) -> float:
+    """A time to converge as a float for averaging (NaN: not by the end)."""
+    return math.nan if t is None else t
+
+
+def _time_cell(t: float) -> str:
+    return "-" if not math.isfinite(t) else f"{t:.2f}"
+
+
 def _markdown(sets, names, seeds, rows, notes, figures, kc_note: str = "") -> str:
     lines = [f"# Estimators on identical recordings ({seeds} judged seeds from {JUDGED_SEED0}, lockstep)", "",
-             "RMS over t >= settle (mm, mean +- spread over seeds); times to 5 cm and 2 cm (s, mean; nan: not "
+             "RMS over t >= settle (mm, mean +- spread over seeds); times to 5 cm and 2 cm (s, mean; -: not "
              "reached); median compute per frame (us).", "", kc_note, "",
              "Guarantees: thesis and lmi, the design's certified decay rate at the set's nominal velocities (the "
              "thesis's A is not the plant's linearisation, see docs/ARCHITECTURE.md); scheduled: one common "
@@ -132,7 +142,8 @@ def _markdown(sets, names, seeds, rows, notes, figures, kc_note: str = "") -> st
             t5 = np.nanmean([r["t5"] for r in rs]) if any(np.isfinite(r["t5"]) for r in rs) else float("nan")
             t2 = np.nanmean([r["t2"] for r in rs]) if any(np.isfinite(r["t2"]) for r in rs) else float("nan")
             us = np.nanmedian([r["us"] for r in rs])
-            lines.append(f"| {est} | {cells[0]} | {cells[1]} | {cells[2]} | {t5:.2f} | {t2:.2f} | {us:.0f} |")
+            lines.append(f"| {est} | {cells[0]} | {cells[1]} | {cells[2]} | {_time_cell(t5)} | {_time_cell(t2)} "
+                         f"| {us:.0f} |")
         for note in ("decoupling",):
             if (name, note) in notes:
                 lines += ["", notes[(name, note)]]
@@ -200,7 +211,7 @@ def goal_summary(sets: list[str], rows: dict[tuple[str, str], list[dict]]) -> li
         t5_sets += 1
         t5_met += bool(t5[0] <= T5_GOAL_S)
         lines.append(f"| {name} | {' / '.join(met)} | {' / '.join(f'{r:.2f}' for r in ratio)} | {whole:.2f} | "
-                     f"{t5[0]:.2f} / {t5[1]:.2f} |")
+                     f"{_time_cell(t5[0])} / {_time_cell(t5[1])} |")
     lines += ["", f"- at most the thesis's RMS: {thesis_met} of {thesis_pairs} set-axis pairs"]
     for exp, printed in THESIS_AVERAGES_M.items():
         members = [name for name in list_experiments() if name.startswith(exp)]

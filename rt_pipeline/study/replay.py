@@ -17,7 +17,7 @@ import numpy as np
 
 from rt_pipeline.core.vision.tracker import MarkerTracker
 from rt_pipeline.experiment.config import ExperimentConfig, config_from_dict
-from rt_pipeline.experiment.estimators import make_estimator
+from rt_pipeline.experiment.estimators import gains_description, make_estimator
 from rt_pipeline.experiment.tracking import tracker_config
 from rt_pipeline.io.recorder import Recording
 from rt_pipeline.nodes.inputs import FrameRecord
@@ -40,6 +40,7 @@ class _Queue:
 @dataclass
 class ReplayResult:
     estimator: str
+    gains: str  # where its gains came from (``experiment.estimators.gains_description``)
     estimates: list[tuple[int, tuple[float, float, float]]]
     recorded: list[tuple[int, tuple[float, float, float]]]
 
@@ -90,7 +91,7 @@ def replay(rec: Recording, estimator: str = "recorded", beta: float | None = Non
         estimate = ws.process(FrameRecord(header, image, 0))
         out.append((estimate.sample_time_ns, estimate.position))
     recorded = [(e["sample_time_ns"], tuple(e["position"])) for e in estimates_recorded]
-    return ReplayResult(estimator, out, recorded)
+    return ReplayResult(estimator, gains_description(cfg), out, recorded)
 
 
 @dataclass

@@ -12,7 +12,6 @@ calibrated and with the re-estimated Kc.
 from __future__ import annotations
 
 import dataclasses
-import math
 from pathlib import Path
 
 import numpy as np
@@ -108,7 +107,7 @@ def _kc_experiment(estimator: str, out_dir: Path, mode: str, duration_s: float |
 def _markdown(sets, estimators, seeds, results, kc_rows, mode) -> str:
     lines = [f"# Thesis experiments reproduced ({mode}, {seeds} seed{'s' if seeds != 1 else ''} per set)", "",
              "Steady-state RMS position error (m) over t >= settle time, mean +- spread over the seeds, beside the "
-             "thesis's Tables 5-3 and 5-4; times (s) after which |e| stays below 5 cm and 2 cm (nan: not by the "
+             "thesis's Tables 5-3 and 5-4; times (s) after which |e| stays below 5 cm and 2 cm (-: not by the "
              "end of the run).", ""]
     for est in estimators:
         lines += [f"## Estimator: {est}", "",
@@ -125,8 +124,9 @@ def _markdown(sets, estimators, seeds, results, kc_rows, mode) -> str:
                 m, s = _mean_spread([r["rms_m"][axis] for r in rs])
                 cells += [f"{m:.4f} +- {s:.4f}", f"{thesis[axis]:.4f}"]
             for key in ("time_to_5cm_s", "time_to_2cm_s"):
-                m, _ = _mean_spread([r[key] for r in rs])
-                cells.append("nan" if math.isnan(m) else f"{m:.2f}")
+                reached = [r[key] for r in rs if r[key] is not None]
+                cells.append(f"{np.mean(reached):.2f}" if len(reached) == len(rs) else
+                             f"{np.mean(reached):.2f} ({len(reached)} of {len(rs)} seeds)" if reached else "-")
             final, initial = (_mean_spread([r[k] for r in rs])[0] for k in ("final_error_m", "initial_error_m"))
             cells.append(f"{final:.3f} / {initial:.3f}")
             cells.append(f"{_mean_spread([r['tracking_rms_px'] for r in rs])[0]:.3f}")

@@ -133,7 +133,9 @@ class Estimate:
     """The observer's estimate at a frame's exposure time (``rtp/observer/estimate``).
 
     x_hat = [X/Z, Y/Z, 1/Z]; position = [X, Y, Z] (m, camera frame); pixel (u, v) of the track; status: the
-    observer's status code; flags: bit 0 velocity stale, bit 1 no measurement, bit 2 depth clamped;
+    observer's status code; flags: bit 0 velocity stale, bit 1 no measurement, bit 2 depth clamped, bit 3 held
+(the estimate is the last one, frozen while the velocities are stale), bit 4 restarted (the estimator started
+again from its held depth);
     velocities_used: how many velocity samples the workstation had taken in when it processed this frame (so a
     replay feeds the observer exactly what it had). received_ns, tracked_ns, published_ns: the workstation's
     clock when the frame arrived, when its track was done and when this estimate was published (latency tracing;
@@ -145,6 +147,8 @@ class Estimate:
     FLAG_VELOCITY_STALE: ClassVar[int] = 1
     FLAG_NO_MEASUREMENT: ClassVar[int] = 2
     FLAG_DEPTH_CLAMPED: ClassVar[int] = 4
+    FLAG_HELD: ClassVar[int] = 8
+    FLAG_RESTARTED: ClassVar[int] = 16
     seq: int
     sample_time_ns: int
     x_hat: Vec3

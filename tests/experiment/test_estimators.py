@@ -7,13 +7,14 @@ import dataclasses
 
 import pytest
 
+from rt_pipeline import cli
 from rt_pipeline.core.observers.ekf import ExtendedKalmanFilter
 from rt_pipeline.core.observers.interface import Estimator, ObserverStatus
 from rt_pipeline.core.observers.riccati import RiccatiGains
 from rt_pipeline.core.observers.scheduled import ScheduledGains
 from rt_pipeline.core.observers.uio import ConstantGains, UnknownInputObserver
 from rt_pipeline.errors import EstimatorUnavailableError, UserError
-from rt_pipeline.experiment.config import ESTIMATORS, load_config
+from rt_pipeline.experiment.config import CONFIG_DIR, ESTIMATORS, load_config
 from rt_pipeline.experiment.estimators import make_estimator
 from rt_pipeline.launch.lockstep import run_lockstep
 
@@ -62,3 +63,27 @@ def test_the_workstation_runs_the_configured_estimator():
     result = run_lockstep(cfg, seed=1)
     assert isinstance(result.workstation.estimator, ExtendedKalmanFilter)
     assert result.workstation.counters.tracked == 91 and result.workstation.counters.observer_errors == 0
+
+
+def _zero_mean_motion(tmp_path):
+    """exp1_set3 with a camera twist of zero mean (a sinusoid about rest): the LMI design's rank check fails."""
+    config = tmp_path / "zero_mean.toml"
+    config.write_text(f'base = "{CONFIG_DIR / "exp1_set3.toml"}"\n[camera_motion]\nlinear_mps = [0.0, 0.0, 0.0]\n'
+                      'angular_radps = [0.0, 0.0, 0.0]\nlinear_amplitude_mps = [0.04, 0.02, 0.0]\n'
+                      'figure_linear_range_mps = []\nfigure_angular_range_radps = []\n')
+    return config
+
+
+@pytest.mark.parametrize("name", ["riccati", "ekf"])
+def test_a_zero_mean_motion_runs_with_an_estimator_that_designs_nothing(name, tmp_path, capsys):
+    config = _zero_mean_motion(tmp_path)
+    assert cli.main(["run", str(config), "--mode", "lockstep", "--duration", "2", "--estimator", name,
+                     "--out", str(tmp_path / "out")]) in (0, 3)
+    assert f"estimator {name}" in capsys.readouterr().out
+
+
+def test_a_zero_mean_motion_is_refused_by_the_lmi_design_in_one_line(tmp_path, capsys):
+    config = _zero_mean_motion(tmp_path)
+    assert cli.main(["simulate", str(config), "--estimator", "lmi"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "rank condition" in err[0]

@@ -28,9 +28,10 @@ def test_rtp_bench_writes_every_stage_baseline_ratio_and_loop(tmp_path):
     out = tmp_path / "bench.json"
     png = tmp_path / "bench.png"
     code = main(["bench", "exp1_set4", "--duration", "5", "--out", str(tmp_path), "--json", str(out),
-                 "--plot", str(png), "--quiet"])
+                 "--plot", str(png), "--quiet", "--accept-degraded"])  # a loaded CI host may miss periods
     assert code == 0
     report = json.loads(out.read_text())
+    assert report["verdict"] in ("ok", "degraded") and isinstance(report["reasons"], list)
     stages = report["stages"]
     for name in ("end_to_end", "frame", "track", "publish", "serial_velocity", "serial_velocity_paced",
                  "zenoh_velocity", "zenoh_state", "zenoh_frame", "loop_lateness_puma", "loop_lateness_two_link",

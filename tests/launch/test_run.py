@@ -41,10 +41,11 @@ def test_lockstep_run_of_every_set_writes_a_valid_recording_and_report(name: str
     rec = read_recording(path)
     assert rec.complete and rec.config["experiment"]["id"] == name
     summary = analyse(rec).summary()
+    assert summary["verdict"] == "ok", summary["reasons"]
     frames = summary["frames"]
     assert frames["rendered"] == frames["received"] == round(3.5 * 30) + 1 and frames["lost"] == 0
     assert summary["velocity_messages"]["received"] == summary["velocity_messages"]["sent"]
-    assert 0.05 < summary["tracking_rms_px"] < 1.0
+    assert 0.005 < summary["tracking_rms_px"] < 1.0  # the symmetry fit takes over where the X-corner is small
     assert summary["initial_error_m"] > 0.5 and summary["final_error_m"] < summary["initial_error_m"]
     # each frame waited for the velocity sample after its exposure: u(t) interpolated up to it, never held
     sample_times = [v["sample_time_ns"] for v in rec.topics["rtp/workstation/velocity"]]
@@ -133,6 +134,21 @@ def test_a_killed_camera_ends_the_run_with_a_clear_message_and_a_readable_record
     assert "camera" in rec.run["failure"]
 
 
+@pytest.mark.realtime
+def test_a_real_time_run_that_received_no_velocity_fails_with_exit_1(tmp_path: Path) -> None:
+    config = tmp_path / "silent_link.toml"
+    config.write_text(f'base = "{ROOT / "configs" / "exp2_set1.toml"}"\n[link]\ninject = "drop=1.0"\n')
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "rt_pipeline", "run", str(config), "--duration", "2", "--quiet",
+                           "--out", str(out), "--json", str(out / "r.json")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    report = json.loads((out / "r.json").read_text())
+    assert report["verdict"] == "failed" and report["velocity_messages"]["received"] == 0
+    assert any("no velocity received" in r for r in report["reasons"])
+    assert "verdict: failed" in proc.stdout and "nan" not in proc.stdout
+
+
 def test_rtp_run_lockstep_command_writes_json(tmp_path: Path) -> None:
     out = tmp_path / "out"
     proc = subprocess.run([sys.executable, "-m", "rt_pipeline", "run", "exp1_set3", "--mode", "lockstep",
@@ -141,7 +157,8 @@ def test_rtp_run_lockstep_command_writes_json(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     data = json.loads((out / "r.json").read_text())
     for key in ("experiment", "mode", "seed", "duration_s", "settle_s", "rms_m", "thesis_rms_m", "time_to_5cm_s",
-                "tracking_rms_px", "velocity_rms_mps", "frames", "velocity_messages", "loops", "recording"):
+                "tracking_rms_px", "velocity_rms_mps", "frames", "velocity_messages", "loops", "recording", "verdict",
+                "reasons", "degraded_frames", "serial", "prediction"):
         assert key in data
     assert data["mode"] == "lockstep" and Path(data["recording"]).exists()
     assert np.isfinite(data["rms_m"]["x"])
