@@ -476,12 +476,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
         print(f"{args.log}: {rec.truncated}; replaying what precedes the cut", flush=True)
     result = replay(rec, estimator=args.estimator, beta=args.beta)
     same = result.identical_to_recorded
-    print(f"{args.log}: replayed {len(result.estimates)} frames with estimator {result.estimator}; "
-          + ("estimates identical to the recorded ones" if same else
-             f"largest difference from the recorded estimates {result.max_difference_m:.3g} m"))
+    print(f"{args.log}: replayed {len(result.estimates)} frames with estimator {result.estimator} "
+          f"({result.gains}); " + ("estimates identical to the recorded ones" if same else
+                                   f"largest difference from the recorded estimates {result.max_difference_m:.3g} m"))
     if args.json:
         _write_json(args.json, {"frames": len(result.estimates), "identical": same,
-                                "max_difference_m": result.max_difference_m, "estimator": result.estimator})
+                                "max_difference_m": result.max_difference_m, "estimator": result.estimator,
+                                "gains": result.gains})
     return 0
 
 
