@@ -36,6 +36,8 @@ from rt_pipeline.wire.messages import FrameHeader, RobotState, decode, robot_sta
 FRAME_RATE_HZ = 30.0
 #: real time: the loop's ticks per frame period (30 Hz: 3 x 11 111 111 ns is the frame period exactly)
 TICKS_PER_FRAME = 3
+#: the backlog a camera behind its frames works off (100 ms at 30 Hz); older unrendered frames are dropped
+MAX_BACKLOG_FRAMES = 3
 
 
 def _quaternion_to_matrix(q: tuple[float, float, float, float]) -> np.ndarray:
@@ -158,10 +160,12 @@ def sensor_model(cam: Mapping, seed: int = 0) -> SensorModel:
 class CameraDevice:
     """Renders a frame for each exposure whose poses have arrived; ``step(t_ns)`` at any rate >= 30 Hz.
 
-    A step renders at most one frame: the newest whose exposure has ended and whose poses are in. A camera that
-    falls behind by more than a frame (a stalled loop, renders slower than the frame rate, poses that arrive in
-    a bunch) drops the older frames still unrendered and counts them (``dropped``): frame numbers skip, and what
-    goes out stays fresh instead of a backlog worked off late in one long tick. A frame whose poses are late
+    A step renders at most one frame: the oldest unrendered one among the newest ``MAX_BACKLOG_FRAMES`` whose
+    exposure has ended and whose poses are in, so a short delay (a slow first render, poses that arrive in a
+    bunch) is worked off over the next ticks with nothing lost. A camera that falls further behind (a stalled
+    loop, renders slower than the frame rate) drops the older frames still unrendered and counts them
+    (``dropped``): frame numbers skip, and what goes out stays fresh instead of a backlog worked off late in one
+    long tick. A frame whose poses are late
     waits two frame periods for them, then goes out with the poses there are (``late_poses``)."""
 
     name = "camera"
@@ -270,9 +274,10 @@ class CameraDevice:
             if k < self.next_frame:
                 return
             self.late_poses += 1
-        self.dropped += k - self.next_frame
-        self.next_frame = k
-        self._render(self.epoch_ns + k * fp)
+        oldest = max(self.next_frame, k - (MAX_BACKLOG_FRAMES - 1))  # a short backlog is worked off, frame by frame
+        self.dropped += oldest - self.next_frame
+        self.next_frame = oldest
+        self._render(self.epoch_ns + oldest * fp)
 
     def _posed_frame(self, half_ns: int) -> int:
         """The newest frame whose poses over its whole exposure have arrived (-1 for none yet)."""
@@ -280,9 +285,13 @@ class CameraDevice:
         return -1 if newest is None else (newest - self.epoch_ns - half_ns) // self.frame_period_ns
 
     def finish(self) -> None:
-        """The loop has ended: render the run's last frame if it is not out yet (poses permitting, as in
-        ``step``); frames still unrendered before it are dropped and counted, not worked off."""
-        self.step(self.duration_ns + 3 * self.frame_period_ns)
+        """The loop has ended: render the run's last frames not out yet, at most ``MAX_BACKLOG_FRAMES`` (poses
+        permitting, as in ``step``); older ones still unrendered are dropped and counted, not worked off."""
+        while self.next_frame <= self.last_frame:
+            before = self.next_frame
+            self.step(self.duration_ns + 3 * self.frame_period_ns)
+            if self.next_frame == before:
+                break
 
     def _wait_for_poses(self, needed_ns: int) -> None:
         """Real time: poll the truth queue (every 0.2 ms, up to ``pose_wait_s``) until the pose at the end of

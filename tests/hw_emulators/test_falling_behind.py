@@ -8,7 +8,7 @@ import itertools
 
 import pytest
 
-from hw_emulators.devices.camera import CameraDevice
+from hw_emulators.devices.camera import MAX_BACKLOG_FRAMES, CameraDevice
 from hw_emulators.devices.common import device_stats_line, missed_count
 from hw_emulators.devices.puma import PumaDevice
 from rt_pipeline.experiment.config import load_config
@@ -65,21 +65,26 @@ def test_the_camera_drops_the_frames_it_fell_behind_on_and_counts_them(camera):
     assert _seqs(frames) == [0, 1, 2, 3] and cam.dropped == 0
     poses.until(10 * fp + half + MS)  # a stall: the next tick comes six frames late
     tick(10)
-    assert _seqs(frames) == [10] and cam.dropped == 6  # the newest frame only; 4..9 dropped, not a backlog
+    assert _seqs(frames) == [8] and cam.dropped == 4  # 4..7 dropped; the newest MAX_BACKLOG_FRAMES are worked off
+    tick(10)
+    tick(10)
+    assert _seqs(frames) == [9, 10] and cam.dropped == 4  # one frame a tick, nothing more lost
     tick(11)  # the poses stop coming: frame 11 waits for them, two frame periods at most
     tick(12)
     assert _seqs(frames) == [] and cam.late_poses == 0
     tick(13)
     assert _seqs(frames) == [11] and cam.late_poses == 1  # out with the poses there are
-    poses.until(16 * fp + half + MS)  # the poses are back: the newest frame, 12..15 dropped
+    poses.until(16 * fp + half + MS)  # the poses are back: 12 and 13 dropped, 14 first of the backlog
     tick(16)
-    assert _seqs(frames) == [16] and cam.dropped == 10
+    assert _seqs(frames) == [14] and cam.dropped == 6
     rendered = cam.rendered
-    cam.finish()  # the loop ended early: one frame (the run's last), the rest counted, not worked off
-    assert cam.rendered == rendered + 1 and _seqs(frames) == [cam.last_frame]
-    assert cam.rendered + cam.dropped == cam.last_frame + 1  # every frame of the run rendered or counted
+    cam.finish()  # the loop ended early: the posed backlog (15, 16), then the run's last MAX_BACKLOG_FRAMES
+    last = cam.last_frame
+    assert _seqs(frames) == [15, 16, *range(last - MAX_BACKLOG_FRAMES + 1, last + 1)]
+    assert cam.rendered + cam.dropped == last + 1  # every frame of the run rendered or counted
+    rendered = cam.rendered
     cam.finish()
-    assert cam.rendered == rendered + 1  # nothing is left
+    assert cam.rendered == rendered  # nothing is left
 
 
 def test_a_camera_stepped_every_millisecond_renders_every_frame(camera):
