@@ -80,7 +80,8 @@ def test_the_two_link_stops_its_arm_when_the_launcher_goes_silent(tmp_path):
     assert moving > 0.01  # rad/s: the arm was under way
     after = np.abs(qd[t > held_at + 1_200_000_000]).max()
     assert after < 0.1 * moving  # at rest (and held, up to the holding loop's jitter) once the ramp is over
-    accel = np.abs(np.diff(qd[t > held_at - 50_000_000], axis=0)).max() / 1e-3
+    late = t > held_at - 50_000_000  # a loop that skipped periods publishes samples more than 1 ms apart
+    accel = (np.abs(np.diff(qd[late], axis=0)) / (np.diff(t[late])[:, None] / 1e9)).max()
     assert accel < 5.0  # rad/s^2: a ramp, not a jolt
 
 
