@@ -32,7 +32,7 @@ class TwoLinkStation(StationBook):
     """Plant + encoder + RISE following a target path; ``update(t)`` with t on the experiment's clock.
 
     The reference starts at rest at ``-ramp_time_s`` (``start_time``): run ``update`` from there. ``LabError`` when
-    the arm cannot reach the path's start.
+    the arm cannot reach the path's start, or (from ``update``) a later point of it.
     """
 
     def __init__(self, config: TwoLinkStationConfig, params: two_link.TwoLinkParameters, path: object) -> None:
@@ -62,7 +62,12 @@ class TwoLinkStation(StationBook):
         position measured and true, in one compiled call (``_control_tick_kernel``); each part keeps its state
         and counters as if stepped on its own."""
         start = time.perf_counter_ns()
-        q_d, qd_d, _ = self.trajectory.sample(t)
+        try:
+            q_d, qd_d, _ = self.trajectory.sample(t)
+        except ValueError as exc:  # the path leaves the arm's reach or passes a singular configuration
+            raise LabError(f"the two-link robot cannot carry the target along this path at t = {t:.3f} s "
+                           f"(lab.two_link_base_offset_m, scene.target_start_in_camera_m, object_motion): {exc}"
+                           ) from None
         if self._stop is not None:
             q_d, qd_d = self._stop_setpoint(t)
         self._catch_up(t)

@@ -385,7 +385,9 @@ def _writer_main(path: str) -> int:
     finally:
         if recorder is not None:
             recorder.close()
-    sys.stdout.write(json.dumps({"bad": recorder.bad if recorder else 0}))
+    with contextlib.suppress(BrokenPipeError):  # the run's process has gone: no one is left to tell
+        sys.stdout.write(json.dumps({"bad": recorder.bad if recorder else 0}))
+        sys.stdout.flush()
     return 0
 
 
