@@ -46,6 +46,7 @@ from rt_pipeline.experiment.config import (
     list_experiments,
     load_config,
 )
+from rt_pipeline.io.files import file_kind
 
 if TYPE_CHECKING:
     from rt_pipeline.io.recorder import Recording
@@ -176,14 +177,6 @@ def _sets(text: str | None) -> list[str]:
 
 
 # -- files the user names ----------------------------------------------------------------------------------
-def _file_kind(mode: int) -> str:
-    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
-                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
-        if test(mode):
-            return name
-    return "not a regular file"
-
-
 def _input_file(path: str, what: str) -> Path:
     """``path`` if it is a regular file; ``UserError`` naming it otherwise. By its ``stat``: a FIFO, a device or
     a folder is refused before anything opens it (a read could wait for a writer, or never end)."""
@@ -194,7 +187,7 @@ def _input_file(path: str, what: str) -> Path:
     except (OSError, ValueError) as exc:
         raise UserError(f"{path}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
     if not stat.S_ISREG(mode):
-        raise UserError(f"{path}: {_file_kind(mode)}, not {what}")
+        raise UserError(f"{path}: {file_kind(mode)}, not {what}")
     return Path(path)
 
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import re
 import stat
 import tomllib
@@ -24,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from rt_pipeline.errors import ConfigError
+from rt_pipeline.io.files import NotRegularFileError, file_kind, open_regular
 from rt_pipeline.wire.fault_schedule import parse_fault_schedule
 from rt_pipeline.wire.profiles import sinusoid_twist
 
@@ -448,37 +448,20 @@ def _build(file: str, section: str, cls: type, table: Any) -> Any:
     return cls(**kwargs)
 
 
-def _file_kind(mode: int) -> str:
-    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
-                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
-        if test(mode):
-            return name
-    return "not a regular file"
-
-
 def _read_toml(path: Path, origin: str) -> dict:
     """The TOML tables of ``path``. ``ConfigError`` (against ``origin`` when the file cannot be had, else against
     the file) unless it is a regular file of at most ``MAX_CONFIG_BYTES`` bytes of UTF-8 TOML: a FIFO, a device
-    or a directory is refused by its ``stat``, before a read could wait for a writer or never end; nesting
+    or a folder is refused (``io.files.open_regular``) before a read could wait for a writer or never end; nesting
     deeper than the parser can follow is refused too."""
     try:
-        mode = os.stat(path).st_mode
-        if not stat.S_ISREG(mode):
-            raise ConfigError(origin, "", f"is {_file_kind(mode)}, not a TOML file: {path}")
-        # O_NONBLOCK: were the path swapped for a FIFO since the stat, the open would not wait for a writer
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
-        with os.fdopen(fd, "rb") as fh:
-            mode = os.fstat(fd).st_mode
-            if not stat.S_ISREG(mode):
-                raise ConfigError(origin, "", f"is {_file_kind(mode)}, not a TOML file: {path}")
-            os.set_blocking(fd, True)
+        with open_regular(path) as fh:
             raw = fh.read(MAX_CONFIG_BYTES + 1)
+    except NotRegularFileError as exc:
+        raise ConfigError(origin, "", f"is {exc.kind}, not a TOML file: {path}") from None
     except FileNotFoundError:
         raise ConfigError(origin, "", f"file not found: {path}") from None
     except OSError as exc:
         raise ConfigError(origin, "", f"cannot read {path}: {exc.strerror or exc}") from None
-    except ConfigError:
-        raise
     except ValueError as exc:  # a NUL byte in the name
         raise ConfigError(origin, "", f"not a usable file name: {exc}") from None
     if len(raw) > MAX_CONFIG_BYTES:
@@ -533,7 +516,7 @@ def _merged_tables(path: Path, depth: int = 0) -> tuple[dict, dict[str, str]]:
         except (OSError, ValueError, RuntimeError) as exc:
             raise ConfigError(path, "base", f"not a usable file name: {exc}") from None
         if not stat.S_ISREG(mode):
-            raise ConfigError(path, "base", f"the base file is {_file_kind(mode)}, not a TOML file: {base_path}")
+            raise ConfigError(path, "base", f"the base file is {file_kind(mode)}, not a TOML file: {base_path}")
         merged, origin = _merged_tables(base_path, depth + 1)
     for section, table in data.items():
         if section not in SECTIONS:

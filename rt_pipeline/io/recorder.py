@@ -23,10 +23,8 @@ import contextlib
 import dataclasses
 import fcntl
 import json
-import os
 import pickle
 import queue
-import stat
 import struct
 import subprocess
 import sys
@@ -43,6 +41,7 @@ from mcap.records import Metadata
 from mcap.stream_reader import StreamReader
 
 from rt_pipeline.errors import RecordingError, WireError
+from rt_pipeline.io.files import NotRegularFileError, open_regular
 from rt_pipeline.io.mcap_writer import MAGIC as MCAP_MAGIC
 from rt_pipeline.io.mcap_writer import McapWriter
 from rt_pipeline.wire.messages import FrameHeader, RobotState, decode, robot_state_values
@@ -458,33 +457,19 @@ def _first_line(exc: BaseException, limit: int = 120) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-def _file_kind(mode: int) -> str:
-    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
-                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
-        if test(mode):
-            return name
-    return "not a regular file"
-
-
 def _open_recording(path: Path) -> BinaryIO:
-    """The file opened for reading, or ``RecordingError``: it must be a regular file (a FIFO, a device or a folder
-    is refused by its ``stat``, before any read could wait or never end) that starts with the MCAP magic."""
+    """The file opened for reading, or ``RecordingError``: it must be a regular file (``io.files.open_regular``:
+    a FIFO, a device or a folder is refused before any read could wait or never end) that starts with the MCAP
+    magic."""
     try:
-        kind = os.stat(path).st_mode
-        if not stat.S_ISREG(kind):
-            raise RecordingError(f"{path}: {_file_kind(kind)}, not a recording (an MCAP file)")
-        # O_NONBLOCK: were the path swapped for a FIFO since the stat, the open would not wait for a writer
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+        fh = open_regular(path)
+    except NotRegularFileError as exc:
+        raise RecordingError(f"{path}: {exc.kind}, not a recording (an MCAP file)") from None
     except FileNotFoundError:
         raise RecordingError(f"{path}: no such file") from None
     except OSError as exc:
         raise RecordingError(f"{path}: cannot open: {exc.strerror}") from None
-    fh = os.fdopen(fd, "rb")
     try:
-        kind = os.fstat(fd).st_mode
-        if not stat.S_ISREG(kind):
-            raise RecordingError(f"{path}: {_file_kind(kind)}, not a recording (an MCAP file)")
-        os.set_blocking(fd, True)
         head = fh.read(len(MCAP_MAGIC))
         if head != MCAP_MAGIC:
             if not head:

@@ -64,7 +64,7 @@ def test_a_device_is_refused_without_reading_it(device):
 
 
 def test_a_folder_is_refused(tmp_path):
-    refused(tmp_path, "", "directory")
+    refused(tmp_path, "", "folder")
 
 
 def test_an_oversized_file_is_refused(tmp_path):
