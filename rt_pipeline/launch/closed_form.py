@@ -9,6 +9,7 @@ be judged without the emulated lab.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 
@@ -171,6 +172,7 @@ class ConvergencePrediction:
                 "rate_per_s": self.rate_per_s, "duration_s": self.duration_s, "too_slow": self.too_slow}
 
 
+@functools.lru_cache(maxsize=32)  # a study analyses many runs of one config: predicted once
 def predict_convergence(cfg: ExperimentConfig) -> ConvergencePrediction:
     """The default estimator on the config's closed-form motion with its pixel noise (``camera.pixel_noise_px``)
     and intrinsics mismatch (``run_synthetic``, seed 0), over the run's duration (at most
@@ -186,12 +188,11 @@ def predict_convergence(cfg: ExperimentConfig) -> ConvergencePrediction:
 
     def reached(threshold: float) -> float | None:
         """First frame from which |e| stays below the threshold for HOLD_S (or to the end of the horizon)."""
-        above = np.flatnonzero(~(e < threshold))
-        for k in range(len(e)):
-            later = above[above >= k]
-            if e[k] < threshold and (later.size == 0 or run.t[later[0]] - run.t[k] >= HOLD_S):
-                return float(run.t[k])
-        return None
+        above = ~(e < threshold)
+        index = np.where(above, np.arange(len(e)), len(e))
+        next_above = np.minimum.accumulate(index[::-1])[::-1]  # the first frame at or after k that is above
+        held = ~above & (np.append(run.t, np.inf)[next_above] - run.t >= HOLD_S)
+        return float(run.t[np.argmax(held)]) if held.any() else None
 
     t5, t2 = reached(0.05), reached(0.02)
     rate = math.log(e[0] / 0.05) / t5 if t5 and e[0] > 0.05 and math.isfinite(e[0]) else None
