@@ -31,7 +31,7 @@ from rt_pipeline.io.bus import Bus, BusConfig, free_tcp_port
 from rt_pipeline.io.serial_link import SerialReader
 from rt_pipeline.rt.periodic import LoopOptions, PeriodicLoop, configure_current_thread
 from rt_pipeline.wire.messages import peek_header
-from rt_pipeline.wire.velocity_frame import wire_time_ns
+from rt_pipeline.wire.velocity_frame import FRAME_SIZE, wire_time_ns
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -106,7 +106,7 @@ def serial_latency(count: int, rate_hz: float, paced: bool, fifo: int | None = 6
     out = summarise(lat)
     out["lost"] = count - len(got)
     if paced:
-        wire_us = wire_time_ns(67, 115200) / 1e3
+        wire_us = wire_time_ns(FRAME_SIZE, 115200) / 1e3
         out["wire_time_us"] = wire_us
         out["p50_minus_wire_us"] = out["p50"] - wire_us
     return out

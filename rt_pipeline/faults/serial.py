@@ -38,8 +38,10 @@ frame after a held-back one is not drawn for (it passes untouched). Faults are d
 depend on how the writer chunks its bytes; a partial frame waits in the injector until its delimiter arrives.
 
 The ledger, and why its expectations are exact. The injector splits the stream at 0x00 into *units* (one frame
-and its delimiter). A unit that is not one valid, finite velocity frame (``Decoder().feed(unit)`` yields no
-single sample) is *foreign* and passes unchanged. For every velocity frame the injector emits bytes that again
+with its leading and trailing delimiters; a run of 0x00 joins the unit that follows it). Faults act on a unit's
+block between its delimiters, and garbage goes before its leading delimiter, as line noise between frames would.
+A unit that is not one valid, finite velocity frame (``Decoder().feed(unit)`` yields no single sample) is
+*foreign* and passes unchanged. For every velocity frame the injector emits bytes that again
 end with 0x00, so a receiving ``Decoder`` starts each unit with an empty buffer and no over-long run: what it
 counts for a unit depends on the unit's bytes and on the last accepted sequence number only. The injector
 therefore runs a fresh reference ``Decoder`` on every unit it corrupts (bitflip, truncate, stray, garbage, and
@@ -289,6 +291,8 @@ class FaultInjector:
             start = stop
             if end < 0:
                 return
+            if not self._unit.strip(b"\x00"):
+                continue  # only delimiters so far: a frame's leading 0x00 belongs to its unit
             unit = bytes(self._unit)
             self._unit.clear()
             if self._noise:
@@ -424,7 +428,7 @@ class FaultInjector:
         self._lose(kind, sample.seq)
 
     def _do_bitflip(self, unit: bytes, sample: CameraVelocity, out: bytearray) -> None:
-        rng, body = self._rng, unit[:-1]
+        rng, (lead, body) = self._rng, _lead_and_body(unit)
 
         def make() -> bytes:
             bad = bytearray(body)
@@ -433,20 +437,20 @@ class FaultInjector:
                     i = rng.randrange(len(bad))
                     bit = rng.choice([b for b in range(8) if bad[i] ^ (1 << b)])  # never make a 0x00
                     bad[i] ^= 1 << bit
-            return bytes(bad) + b"\x00"
+            return lead + bytes(bad) + b"\x00"
 
         self._corrupt("bitflip", sample, make, out)
 
     def _do_truncate(self, unit: bytes, sample: CameraVelocity, out: bytearray) -> None:
-        body = unit[:-1]
-        self._corrupt("truncate", sample, lambda: body[:self._rng.randint(1, len(body) - 1)] + b"\x00", out)
+        lead, body = _lead_and_body(unit)
+        self._corrupt("truncate", sample, lambda: lead + body[:self._rng.randint(1, len(body) - 1)] + b"\x00", out)
 
     def _do_stray(self, unit: bytes, sample: CameraVelocity, out: bytearray) -> None:
-        body = unit[:-1]
+        lead, body = _lead_and_body(unit)
 
         def make() -> bytes:
             cut = self._rng.randint(1, len(body) - 1)
-            return body[:cut] + b"\x00" + body[cut:] + b"\x00"
+            return lead + body[:cut] + b"\x00" + body[cut:] + b"\x00"
 
         self._corrupt("stray", sample, make, out)
 
@@ -483,6 +487,12 @@ class FaultInjector:
 
     def _do_range(self, unit: bytes, sample: CameraVelocity, out: bytearray) -> None:
         self._replace_value("range", sample, self._rng.choice((1.0, -1.0)) * self.plan.range_value, out)
+
+
+def _lead_and_body(unit: bytes) -> tuple[bytes, bytes]:
+    """A unit's leading delimiters and its block (without the trailing delimiter)."""
+    block = unit[:-1].lstrip(b"\x00")
+    return unit[: len(unit) - 1 - len(block)], block
 
 
 def _good_frame(unit: bytes) -> CameraVelocity | None:

@@ -46,9 +46,9 @@ from rt_pipeline.io.serial_link import PtyPair, SerialReader
 from rt_pipeline.launch.realtime import run_realtime
 from rt_pipeline.wire.messages import CameraVelocity, FrameHeader, RobotState, peek_header
 from rt_pipeline.wire.qos import session_settings
-from rt_pipeline.wire.velocity_frame import PAYLOAD_SIZE, wire_time_ns
+from rt_pipeline.wire.velocity_frame import FRAME_SIZE, wire_time_ns
 
-ENCODED_FRAME_BYTES = PAYLOAD_SIZE + 2  # COBS overhead byte + delimiter: 67
+ENCODED_FRAME_BYTES = FRAME_SIZE  # both delimiters and the COBS overhead byte: 68
 SIDE_RATE_HZ = 100.0
 
 #: goals of the issue (us); checked against the figures in ``goals`` of the result

@@ -2,16 +2,18 @@
 
 Layout of one frame on the wire::
 
-    COBS( version:u8 | seq:u32 | sample_time_ns:i64 | v_c:3 x f64 | omega:3 x f64 | crc32:u32 ) 0x00
+    0x00 COBS( version:u8 | seq:u32 | sample_time_ns:i64 | v_c:3 x f64 | omega:3 x f64 | crc32:u32 ) 0x00
 
 little-endian; the CRC-32 (IEEE 802.3, zlib.crc32) covers everything before it. COBS (Cheshire and Baker,
 "Consistent Overhead Byte Stuffing", IEEE/ACM ToN 1999) removes every zero byte from the frame, so 0x00 is a
-delimiter that cannot occur inside a frame: after any garbage the decoder is back in step at the next 0x00.
-65 payload bytes become 67 on the wire (5.8 ms at 115200 baud, 8N1).
+delimiter that cannot occur inside a frame. A frame starts and ends with one: garbage before a frame (line
+noise, a port opened mid-stream) is closed by the frame's leading 0x00 and costs only itself. A sender that
+writes only the trailing delimiter is decoded too (an empty block between two delimiters is no frame).
+65 payload bytes become 68 on the wire (5.9 ms at 115200 baud, 8N1).
 
 v_c (m/s) and omega (rad/s) are the camera's velocity relative to the world expressed in the camera frame (the
-thesis's Eq. 2-3 convention); sample_time_ns is the sender's monotonic clock at the encoder sample.
-Pure: no I/O, no clock.
+thesis's Eq. 2-3 convention); sample_time_ns is the sender's clock at the encoder sample (the receiver places
+it on its own clock, ``rt_pipeline.rt.arrival_clock``). Pure: no I/O, no clock.
 """
 
 from __future__ import annotations
@@ -26,8 +28,9 @@ VERSION = 1
 _BODY = struct.Struct("<BIq6d")
 _CRC = struct.Struct("<I")
 PAYLOAD_SIZE = _BODY.size + _CRC.size  # 65
-MAX_ENCODED_SIZE = PAYLOAD_SIZE + PAYLOAD_SIZE // 254 + 2  # COBS overhead + delimiter
+MAX_ENCODED_SIZE = PAYLOAD_SIZE + PAYLOAD_SIZE // 254 + 2  # COBS overhead + one delimiter: the longest block
 DELIMITER = b"\x00"
+FRAME_SIZE = PAYLOAD_SIZE + PAYLOAD_SIZE // 254 + 3  # on the wire: both delimiters, 68 bytes
 SEQ_MODULUS = 1 << 32
 COUNTER_NAMES = ("frames_ok", "crc_errors", "framing_errors", "sequence_gaps", "duplicates", "reordered",
                  "non_finite", "out_of_range", "bytes_in")
@@ -78,9 +81,9 @@ def wire_time_ns(n_bytes: int, baudrate: int) -> int:
 
 
 def encode(sample: CameraVelocity) -> bytes:
-    """Encode a sample as one delimited frame."""
+    """Encode a sample as one frame delimited on both sides (``FRAME_SIZE`` bytes)."""
     body = _BODY.pack(VERSION, sample.seq % SEQ_MODULUS, sample.sample_time_ns, *sample.v_c, *sample.omega)
-    return cobs_encode(body + _CRC.pack(zlib.crc32(body))) + DELIMITER
+    return DELIMITER + cobs_encode(body + _CRC.pack(zlib.crc32(body))) + DELIMITER
 
 
 class Decoder:

@@ -20,7 +20,7 @@ from hw_emulators.devices.serial_sender import SerialSender
 from rt_pipeline.faults import serial as faulty
 from rt_pipeline.io.serial_link import PtyPair, SerialReader, open_port
 from rt_pipeline.wire.messages import CameraVelocity
-from rt_pipeline.wire.velocity_frame import MAX_ENCODED_SIZE, Decoder, encode
+from rt_pipeline.wire.velocity_frame import FRAME_SIZE, Decoder, encode
 
 MAX_ABS = 10.0  # m/s and rad/s: the receiver's plausibility limit (range faults write 1e6)
 FRAMES = 300
@@ -155,13 +155,14 @@ def test_a_stray_delimiter_splits_a_frame_into_two_framing_errors() -> None:
     assert len(received) == FRAMES - ledger.counts["stray"]
 
 
-def test_garbage_bursts_lose_only_the_frame_they_run_into() -> None:
+def test_garbage_bursts_before_frames_lose_nothing() -> None:
+    """A burst ends at the leading delimiter of the frame after it: its pieces are counted errors, the frame lands."""
     received, d, ledger = run("seed=5&garbage=0.2&garbage_max=120")  # longer than a frame: over-long runs too
     c = reconcile(received, d, ledger, FRAMES)
-    n, merged = ledger.counts["garbage"], len(lost(ledger, "garbage"))
-    assert n > 30 and 0 < merged <= n
-    assert len(received) == FRAMES - merged
-    assert c["crc_errors"] + c["framing_errors"] >= merged  # each merged frame is one error, plus pieces
+    n = ledger.counts["garbage"]
+    assert n > 30 and lost(ledger, "garbage") == []
+    assert len(received) == FRAMES
+    assert c["crc_errors"] + c["framing_errors"] > 0  # the bursts themselves are counted (a zero splits one)
 
 
 def test_dropped_frames_show_as_sequence_gaps() -> None:
@@ -298,6 +299,6 @@ def test_inner_url_options_go_before_the_fault_options() -> None:
     port = serial.serial_for_url("faulty://loop://?logging=error?seed=1", timeout=0)
     assert port.inner_url == "loop://?logging=error" and port.plan.seed == 1
     port.write(encode(sample(1)))
-    assert port.read(MAX_ENCODED_SIZE) == encode(sample(1))
+    assert port.read(FRAME_SIZE) == encode(sample(1))
     assert faulty.last_opened("faulty://loop://?logging=error?seed=1") is port
     port.close()

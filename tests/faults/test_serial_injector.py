@@ -82,7 +82,7 @@ def test_foreign_units_pass_unchanged_and_are_predicted() -> None:
     decoder = Decoder()
     decoder.feed(wire)
     assert wire.startswith(junk) and wire.endswith(junk)
-    assert injector.ledger.foreign == 6 and decoder.counters() == injector.ledger.expected_counters()
+    assert injector.ledger.foreign == 4 and decoder.counters() == injector.ledger.expected_counters()
 
 
 def test_noise_after_seconds_uses_the_clock() -> None:
@@ -131,7 +131,7 @@ def test_faults_on_both_sides_never_break_the_reader() -> None:
 
 def test_a_frame_completed_by_the_first_noise_byte_lands_and_is_passed() -> None:
     """Found by the fuzzer: the byte trigger hit just before frame 4's delimiter, and the noise began with 0x00."""
-    injector = FaultInjector(FaultPlan(noise_after_bytes=4 * 67 + 66, noise_zero=1.0))
+    injector = FaultInjector(FaultPlan(noise_after_bytes=4 * 68 + 67, noise_zero=1.0))
     wire = b"".join(injector.process(encode(sample(seq))) for seq in range(6))
     decoder = Decoder()
     assert [s.seq for s in decoder.feed(wire)] == injector.ledger.passed == [0, 1, 2, 3, 4]

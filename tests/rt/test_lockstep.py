@@ -84,7 +84,7 @@ def test_components_run_in_order_at_their_periods() -> None:
 def test_serial_frames_arrive_after_their_wire_time() -> None:
     rt, _, ws = build(seed=1)
     rt.run(1_000_000_000)
-    wire = 67 * 10 * 1_000_000_000 // 115200  # 5.8 ms for a 67-byte frame
+    wire = 68 * 10 * 1_000_000_000 // 115200  # 5.9 ms for a 68-byte frame
     assert [v[0] for v in ws.velocities] == list(range(len(ws.velocities)))
     for _, sent, arrival in ws.velocities:
         assert arrival - sent == wire

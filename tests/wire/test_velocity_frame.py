@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rt_pipeline.wire.messages import CameraVelocity
-from rt_pipeline.wire.velocity_frame import MAX_ENCODED_SIZE, Decoder, cobs_decode, cobs_encode, encode
+from rt_pipeline.wire.velocity_frame import FRAME_SIZE, MAX_ENCODED_SIZE, Decoder, cobs_decode, cobs_encode, encode
 
 floats = st.floats(allow_nan=False, allow_infinity=False, width=64)
 samples = st.builds(
@@ -36,11 +36,25 @@ def test_cobs_round_trip_and_no_zero_inside(data: bytes) -> None:
 @given(samples)
 def test_frame_round_trip(s: CameraVelocity) -> None:
     frame = encode(s)
-    assert frame.endswith(b"\x00") and frame.count(0) == 1
-    assert len(frame) <= MAX_ENCODED_SIZE
+    assert frame.startswith(b"\x00") and frame.endswith(b"\x00") and frame.count(0) == 2
+    assert len(frame) == FRAME_SIZE and len(frame) - 1 <= MAX_ENCODED_SIZE
     decoder = Decoder()
     assert decoder.feed(frame) == [s]
     assert decoder.frames_ok == 1
+    trailing_only = Decoder()  # a sender that writes only the trailing delimiter
+    assert trailing_only.feed(frame[1:]) == [s] and trailing_only.framing_errors == 0
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_garbage_before_a_frame_costs_only_itself(seed: int) -> None:
+    """0 to 40 random bytes (zeros included) before each of 50 frames: every frame is decoded."""
+    rnd = random.Random(seed)
+    items = [CameraVelocity(i, rnd.getrandbits(63), tuple(rnd.uniform(-1, 1) for _ in range(3)),
+                            tuple(rnd.uniform(-1, 1) for _ in range(3))) for i in range(50)]
+    stream = b"".join(rnd.randbytes(rnd.randint(0, 40)) + encode(s) for s in items)
+    decoder = Decoder()
+    assert decoder.feed(stream) == items
+    assert decoder.sequence_gaps == decoder.duplicates == decoder.reordered == 0
 
 
 @given(st.lists(samples, min_size=1, max_size=20), st.integers(0, 2**32 - 1), st.randoms(use_true_random=False))

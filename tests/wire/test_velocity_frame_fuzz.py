@@ -47,7 +47,8 @@ def test_arbitrary_bytes_any_chunking_never_raise_and_a_frame_after_a_delimiter_
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.one_of(st.tuples(st.just("frame"), st.just(b"")), st.tuples(st.just("junk"), garbage)),
                 max_size=25), chunk_cuts)
-def test_every_frame_that_follows_a_delimiter_is_decoded_whatever_garbage_is_around(segments, cuts) -> None:
+def test_every_frame_is_decoded_whatever_garbage_is_around(segments, cuts) -> None:
+    """A frame starts with its own delimiter, so garbage before it costs only the garbage."""
     stream, expected, seq = bytearray(), [], 0
     for kind, junk in segments:
         if kind == "junk":
@@ -55,14 +56,11 @@ def test_every_frame_that_follows_a_delimiter_is_decoded_whatever_garbage_is_aro
             continue
         s = sample(seq)
         seq += 1
-        if not stream or stream[-1] == 0:  # the decoder is in step where this frame starts
-            expected.append(s)
+        expected.append(s)
         stream += encode(s)
     decoder = Decoder()
     assert feed_in_chunks(decoder, bytes(stream), cuts) == expected
-    lost = seq - len(expected)  # each frame that garbage ran into is lost, and counted as an error
-    assert decoder.crc_errors + decoder.framing_errors >= lost
-    assert decoder.duplicates == decoder.reordered == 0
+    assert decoder.sequence_gaps == decoder.duplicates == decoder.reordered == 0
 
 
 values = st.floats(width=64)  # NaN, +-Inf, huge, tiny, -0.0
