@@ -1,9 +1,10 @@
 """The ``rtp`` command: one subcommand per task, each a thin layer over the package (``rtp --help``).
 
     rtp run [CONFIG] [--mode realtime|lockstep] [--estimator NAME] [--duration S] [--seed N] [--out DIR]
-    rtp report LOG | rtp replay LOG [--estimator recorded|NAME] [--beta B]
+    rtp report LOG | rtp replay LOG [--estimator recorded|NAME] [--beta B] [--frames URL] | rtp frames LOG --out DIR
     rtp simulate [CONFIG] [--estimator NAME] [--a thesis|nominal] [--beta B] [--noise-px PX] [--ideal]
-    rtp design CONFIG [--a thesis|nominal] [--beta B] [--uub]   |   rtp calibrate CSV
+    rtp design CONFIG [--a thesis|nominal] [--beta B] [--uub]
+    rtp calibrate CSV | --from-recording LOG [--points encoders|truth] [--write-csv OUT.csv]
     rtp reproduce [--estimators lmi,thesis] [--mode lockstep|realtime] [--seeds N] [--sets A,B]
     rtp compare [--estimators thesis,lmi,scheduled,riccati,ekf] [--seeds N] [--sets A,B] [--kc KC]
     rtp bench [CONFIG] | rtp soak [CONFIG] | rtp list
@@ -297,29 +298,128 @@ def cmd_design(args: argparse.Namespace) -> int:
 
 
 # -- rtp calibrate ---------------------------------------------------------------------------------------
-def cmd_calibrate(args: argparse.Namespace) -> int:
+_CALIBRATE_DESCRIPTION = """\
+Least-squares camera intrinsics Kc (Eq. 2-15: u = f m1 + cx, v = alpha f m2 + cy, zero skew) from
+correspondences of a target's normalised coordinates and its tracked pixels. Two forms, exactly one of them:
+
+  rtp calibrate CSV
+      correspondences from a CSV file with a header row and the columns
+        m1, m2  normalised coordinates X/Z, Y/Z of the target in the camera frame, from the known geometry
+                (the robots' kinematics), not from the image
+        u, v    the pixel where the tracker found the target in the same frame (px)
+      one row per frame; other columns (frame, t_s, ...) are ignored; at least two rows.
+
+  rtp calibrate --from-recording LOG [--points encoders|truth] [--write-csv OUT.csv]
+      correspondences from a recording of `rtp run`: for each frame with a tracked pixel
+      (rtp/observer/estimate), the target in the camera frame at the frame's exposure time, from the robot
+      states interpolated to it (--points), gives m1 = X/Z, m2 = Y/Z; u, v is the tracked pixel.
+
+Both print Kc, the 1-sigma error of each parameter, the pixel residual RMS and the number of correspondences;
+from a recording also the recording's camera.K_c and, for the emulated camera, camera.K_c_true (the
+intrinsics it renders with), with the fit's difference from each. docs/CALIBRATION.md gives the procedure."""
+
+
+def _fit_kc(source: str, m: np.ndarray, pixels: np.ndarray):
+    """Kc by Eq. 2-15 (``core.vision.calibration.calibrate``); ``UserError`` naming ``source`` when the
+    correspondences do not determine it."""
     from rt_pipeline.core.vision.calibration import calibrate  # lazy (module docstring)
-    from rt_pipeline.io.correspondences import read_correspondences
+
+    try:
+        return calibrate(m, pixels)
+    except ValueError as exc:
+        raise UserError(f"{source}: {exc}") from None
+
+
+def _print_kc(result) -> None:
+    """The report of a fit: Kc, each parameter with its 1-sigma error, the residual, the config line."""
+    f, af, cx, cy = result.theta
+    sf, saf, scx, scy = result.theta_std
+    print(_matrix_text("Kc", result.K_c, "{:12.4f}"))
+    print(f"f = {f:.4f} +- {sf:.4f} px, alpha f = {af:.4f} +- {saf:.4f} px, cx = {cx:.4f} +- {scx:.4f} px, "
+          f"cy = {cy:.4f} +- {scy:.4f} px")
+    print(f"pixel residual RMS = {result.residual_rms_px:.4f} px")
+    print(f"for the config: [camera] K_c = [[{f:.4f}, 0.0, {cx:.4f}], [0.0, {af:.4f}, {cy:.4f}], [0.0, 0.0, 1.0]]")
+
+
+def _kc_json(result) -> dict:
+    return {"K_c": result.K_c, "theta": result.theta, "theta_std": result.theta_std,
+            "residual_rms_px": result.residual_rms_px, "n": result.n}
+
+
+def _kc_difference(name: str, what: str, K_fit: np.ndarray, K: np.ndarray) -> str:
+    """Two lines: the config's ``name`` (``what`` it is) and the fit's difference from it, parameter by parameter."""
+    d = K_fit - K
+    return (f"{name} ({what}): f = {K[0, 0]:.4f}, alpha f = {K[1, 1]:.4f}, cx = {K[0, 2]:.4f}, "
+            f"cy = {K[1, 2]:.4f} px\n  fit - {name}: f {d[0, 0]:+.4f}, alpha f {d[1, 1]:+.4f}, cx {d[0, 2]:+.4f}, "
+            f"cy {d[1, 2]:+.4f} px")
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    if (args.csv is None) == (args.from_recording is None):
+        raise UserError("give a CSV of correspondences or --from-recording LOG, not both" if args.csv else
+                        "give a CSV of correspondences (columns m1, m2, u, v) or --from-recording LOG")
+    if args.csv is None:
+        return _calibrate_recording(args)
+    given = [option for option, value in (("--points", args.points), ("--write-csv", args.write_csv)) if value]
+    if given:
+        raise UserError(f"{' and '.join(given)} {'go' if len(given) > 1 else 'goes'} with --from-recording LOG, "
+                        f"not with a CSV ({args.csv})")
+    from rt_pipeline.io.correspondences import read_correspondences  # lazy (module docstring)
 
     _input_file(args.csv, "a CSV file")
     try:
         m, pixels = read_correspondences(args.csv)
     except csv.Error as exc:
         raise UserError(f"{args.csv}: not a CSV file of m1, m2, u, v: {exc}") from None
-    try:
-        result = calibrate(m, pixels)
-    except ValueError as exc:
-        raise UserError(f"{args.csv}: {exc}") from None
-    f, af, cx, cy = result.theta
-    sf, saf, scx, scy = result.theta_std
+    result = _fit_kc(args.csv, m, pixels)
     print(f"{args.csv}: {result.n} correspondences, Eq. 2-15 least squares")
-    print(_matrix_text("Kc", result.K_c, "{:12.4f}"))
-    print(f"f = {f:.4f} +- {sf:.4f} px, alpha f = {af:.4f} +- {saf:.4f} px, cx = {cx:.4f} +- {scx:.4f} px, "
-          f"cy = {cy:.4f} +- {scy:.4f} px")
-    print(f"pixel residual RMS = {result.residual_rms_px:.4f} px")
+    _print_kc(result)
     if args.json:
-        _write_json(args.json, {"K_c": result.K_c, "theta": result.theta, "theta_std": result.theta_std,
-                                "residual_rms_px": result.residual_rms_px, "n": result.n})
+        _write_json(args.json, _kc_json(result))
+    return 0
+
+
+def _calibrate_recording(args: argparse.Namespace) -> int:
+    """``rtp calibrate --from-recording LOG``: the correspondences of ``study.calibration_run``, the same fit and
+    report as from a CSV, and the recording's camera.K_c (and camera.K_c_true for the emulated camera) beside it."""
+    # lazy (module docstring): the recording's reader and the analysis
+    from rt_pipeline.io.correspondences import write_correspondences_csv
+    from rt_pipeline.io.recorder import FRAME_TOPIC
+    from rt_pipeline.study.calibration_run import POINT_SOURCES, correspondences_from_recording, emulated_camera
+
+    log, points = args.from_recording, args.points or "encoders"
+    rec = _recording(log, skip=(FRAME_TOPIC,))
+    cfg = config_from_dict(rec.config, f"{log} (rtp.config)")
+    if rec.truncated:
+        print(f"{log}: {rec.truncated}; calibrating from what precedes the cut", flush=True)
+    found = correspondences_from_recording(rec, points)
+    c = found.correspondences
+    if args.write_csv:
+        try:
+            written = write_correspondences_csv(args.write_csv, c, found.frame_times_s)
+        except OSError as exc:
+            raise UserError(f"--write-csv {args.write_csv}: cannot write: {exc.strerror or exc}") from None
+    result = _fit_kc(f"{log} ({c.n} correspondences, points = {points})", c.m, c.pixels)
+    camera_topic, target_topic, what = POINT_SOURCES[points]
+    print(f"{log}: {result.n} correspondences, Eq. 2-15 least squares; m1, m2 from {what} ({camera_topic}, "
+          f"{target_topic}), u, v tracked")
+    skipped = [f"{k} {name}" for k, name in ((found.frames - found.tracked, "untracked"),
+                                              (found.outside_states, "outside the robot states' time span"),
+                                              (found.behind_camera, "with the target behind the camera")) if k]
+    print(f"frames: {found.frames}, of which {c.n} used" + (f" ({', '.join(skipped)})" if skipped else ""))
+    _print_kc(result)
+    K_config = np.array(cfg.camera.K_c)
+    print(_kc_difference("camera.K_c", "the recording's config: the Kc the workstation used", result.K_c, K_config))
+    K_true = np.array(cfg.camera.K_c_true) if emulated_camera(cfg) else None
+    if K_true is not None:
+        print(_kc_difference("camera.K_c_true", "the intrinsics the emulated camera rendered with", result.K_c,
+                             K_true))
+    if args.write_csv:
+        print(f"correspondences: {written}")
+    if args.json:
+        _write_json(args.json, {**_kc_json(result), "recording": str(log), "points": points, "frames": found.frames,
+                                "tracked": found.tracked, "K_c_config": K_config, "K_c_true": K_true,
+                                "csv": str(written) if args.write_csv else None})
     return 0
 
 
@@ -441,6 +541,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         from rt_pipeline.launch.realtime import run_realtime  # lazy (module docstring)
 
+        _check_camera_source(cfg)
         started = time.perf_counter()
         try:
             run_realtime(cfg, seed=args.seed, recording=rec_path, status=not args.quiet)
@@ -454,28 +555,67 @@ def cmd_run(args: argparse.Namespace) -> int:
     return _finish_report(rec_path, out_dir, args.json, args.accept_degraded, {"wall_time_s": elapsed}, prediction)
 
 
+def _check_camera_source(cfg) -> None:
+    """A camera source other than the bus is opened and checked (size, time stamps) before anything starts, so
+    a wrong one is one line and exit 2 rather than a workstation that fails at start."""
+    if cfg.camera.source_url.startswith("zenoh:"):
+        return
+    from rt_pipeline.nodes.inputs import open_camera_source  # lazy (module docstring): OpenCV
+
+    source, _, _ = open_camera_source(cfg)
+    source.close()
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path(args.log).parent
     return _finish_report(Path(args.log), out, args.json, args.accept_degraded)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    from rt_pipeline.io.recorder import FRAME_TOPIC  # lazy (module docstring): the recording's reader
     from rt_pipeline.study.replay import replay  # lazy (module docstring): the workstation
 
     if args.beta is not None and args.estimator not in ("recorded", "lmi", "scheduled"):
         raise UserError(f"--beta shapes a design: it needs --estimator lmi or scheduled, not {args.estimator}")
-    rec = _recording(args.log)
+    rec = _recording(args.log, skip=(FRAME_TOPIC,) if args.frames else ())  # --frames: not the recorded pixels
     if rec.truncated:
         print(f"{args.log}: {rec.truncated}; replaying what precedes the cut", flush=True)
-    result = replay(rec, estimator=args.estimator, beta=args.beta)
+    result = replay(rec, estimator=args.estimator, beta=args.beta, frames_url=args.frames)
     same = result.identical_to_recorded
-    print(f"{args.log}: replayed {len(result.estimates)} frames with estimator {result.estimator} "
+    print(f"{args.log}: replayed {len(result.estimates)} frames"
+          f"{f' from {args.frames}' if args.frames else ''} with estimator {result.estimator} "
           f"({result.gains}); " + ("estimates identical to the recorded ones" if same else
                                    f"largest difference from the recorded estimates {result.max_difference_m:.3g} m"))
     if args.json:
         _write_json(args.json, {"frames": len(result.estimates), "identical": same,
                                 "max_difference_m": result.max_difference_m, "estimator": result.estimator,
                                 "gains": result.gains})
+    return 0
+
+
+def cmd_frames(args: argparse.Namespace) -> int:
+    # lazy (module docstring): rich, OpenCV and the recording's reader
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    # lazy (module docstring): the recording's reader, OpenCV
+    from rt_pipeline.io.frames import FolderWriter
+    from rt_pipeline.io.recorder import FRAME_TOPIC
+    from rt_pipeline.study.replay import export_frames, run_t0_ns
+
+    rec = _recording(args.log)
+    if rec.truncated:
+        print(f"{args.log}: {rec.truncated}; exporting the frames that precede the cut", flush=True)
+    run_t0_ns(rec)  # RecordingError now, before anything is written, when the run's t0 is not known
+    out = _output_dir(args.out)
+    writer = FolderWriter(out)  # refused (one line) before the bar starts when it holds images already
+    total = len(rec.topics.get(FRAME_TOPIC, []))
+    with Progress(TextColumn("frames"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=Console(stderr=True)) as progress:
+        task = progress.add_task("frames", total=total)
+        count = export_frames(rec, writer, on_frame=lambda: progress.advance(task))
+    print(f"{args.log}: {count} frames as lossless PNG files in {out}, with timestamps.csv (t_ns: exposure "
+          f"mid-time since the run's start); replay them: rtp replay {args.log} --frames folder:{out}")
     return 0
 
 
@@ -590,9 +730,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="PATH", type=_out_file, help="write the design as JSON")
     p.set_defaults(func=cmd_design)
 
-    p = sub.add_parser("calibrate", help="least-squares Kc from correspondences (Eq. 2-15)")
-    p.add_argument("csv", help="CSV with columns m1, m2, u, v")
-    p.add_argument("--json", metavar="PATH", type=_out_file, help="write the result as JSON")
+    p = sub.add_parser("calibrate", help="least-squares Kc (Eq. 2-15) from a CSV of correspondences or a recording",
+                       description=_CALIBRATE_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("csv", nargs="?", default=None, metavar="CSV",
+                   help="correspondences: columns m1, m2 (X/Z, Y/Z of the target in the camera frame, from the known "
+                        "geometry) and u, v (the tracked pixel); extra columns ignored (no default: give CSV or "
+                        "--from-recording)")
+    p.add_argument("--from-recording", metavar="LOG", default=None,
+                   help="build the correspondences from an MCAP recording of `rtp run` instead of a CSV (default: "
+                        "none)")
+    p.add_argument("--points", choices=("encoders", "truth"), default=None,
+                   help="with --from-recording, where m1, m2 come from: encoders (default), the measured robot "
+                        "states rtp/puma/state and rtp/two_link/state, what the lab can compute; truth, the "
+                        "emulator's ground truth rtp/puma/truth and rtp/two_link/truth")
+    p.add_argument("--write-csv", metavar="OUT.csv", type=_out_file, default=None,
+                   help="with --from-recording, also write the correspondences as a CSV that `rtp calibrate CSV` "
+                        "reads (columns m1, m2, u, v, frame, t_s; default: none written)")
+    p.add_argument("--json", metavar="PATH", type=_out_file,
+                   help="write the result as JSON (default: none written)")
     p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("simulate", help="run an estimator on closed-form camera and target motion")
@@ -659,8 +814,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="recorded (default): the one the run used; or another on the same measurements")
     p.add_argument("--beta", type=_beta, default=None,
                    help="beta of Eq. 3-23 (with the recorded estimator: the lmi design at this beta)")
+    p.add_argument("--frames", metavar="URL", default=None,
+                   help="take the frames from this footage (folder:DIR, opencv:FILE) instead of the recording, "
+                        "placed on the run's clock by the recorded camera.source_pacing")
     p.add_argument("--json", metavar="PATH", type=_out_file, help="write the result as JSON")
     p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("frames", help="export a recording's camera frames as PNG files and a timestamps.csv")
+    p.add_argument("log", help="an MCAP recording of `rtp run`")
+    p.add_argument("--out", metavar="DIR", type=_out_dir, required=True,
+                   help="the folder (empty of images) for frame_NNNNNN.png and timestamps.csv (file, t_ns, seq)")
+    p.set_defaults(func=cmd_frames)
 
     p = sub.add_parser("reproduce", help="the thesis's seven sets over several seeds, beside Tables 5-1 to 5-4")
     p.add_argument("--estimators", default="lmi,thesis",

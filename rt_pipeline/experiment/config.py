@@ -103,6 +103,11 @@ class CameraConfig:
                           doc="intrinsics the emulated camera renders with (optimised), of the same form")
     source_url: str = _f("zenoh:rtp/camera/frame", doc="where the workstation grabs frames: zenoh:KEY (the "
                          "emulated camera), opencv:INDEX|FILE|STREAM (a real camera), folder:DIR")
+    source_pacing: str = _f("rate", choices=("rate", "timestamps"),
+                            doc="a file or folder source: rate, one frame per 1 / frame_rate_hz from the run's "
+                                "start; timestamps, at the spacing of its own time stamps")
+    source_resize: bool = _f(False, doc="a source of another size than width_px x height_px: resize its frames "
+                                        "(with a warning) instead of refusing it")
     pixel_noise_px: float = _f(0.3, lo=1e-3, hi=100.0,
                                doc="the pixel noise riccati and the EKF assume (their R > 0), and the noise that "
                                    "closed-form runs (rtp simulate) add")
@@ -195,6 +200,12 @@ class TrackerSection:
     window_px: int = _f(21, lo=5, hi=101)
     pyramid_levels: int = _f(1, lo=0, hi=5)
     fb_threshold_px: float = _f(1.0, lo=0.01, hi=20.0, doc="KLT forward-backward error a track may have")
+    mode: str = _f("marker", choices=("marker", "corner"),
+                   doc="marker: the project's printed fiducial (docs/marker.svg); corner: the strongest corner "
+                       "near seed_px, then KLT (footage of a target of your own)")
+    seed_px: tuple[float, ...] = _f((), shape=(-2,), lo=-1e5, hi=1e5,
+                                    doc="corner mode: (u, v) px where the target is in the first frame")
+    seed_window_px: int = _f(41, lo=5, hi=2001, doc="corner mode: side of the square searched around seed_px")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -220,6 +231,17 @@ class DevicesConfig:
     puma: str = _f("hw_emulators.devices.puma")
     two_link: str = _f("hw_emulators.devices.two_link")
     camera: str = _f("hw_emulators.devices.camera")
+    wait_for: tuple[str, ...] = _f((), choices=("puma", "two_link", "camera"),
+                                   doc="external devices that join the bus themselves: the launcher waits for each "
+                                       "to report ready on rtp/<device>/health before it starts the run")
+
+
+@dataclass(frozen=True, kw_only=True)
+class BusSection:
+    """The run's zenoh hub: the launcher's session listens here and every process connects to it."""
+
+    hub: str = _f("tcp/127.0.0.1:0", doc="tcp/HOST:PORT; port 0 picks a free port (printed at start, stored in "
+                                         "the run's config and recording)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -227,7 +249,12 @@ class LinkConfig:
     """The serial velocity link. url "pty": a pseudo-terminal pair made by the launcher (both ends real ttys);
     otherwise the workstation's end, e.g. /dev/ttyUSB0 or socket://host:port."""
 
-    url: str = _f("pty")
+    url: str = _f("pty", doc="the workstation's end: 'pty' (a pair the launcher makes), /dev/ttyUSB0, socket://...")
+    puma_url: str = _f("", doc="the emulated PUMA's end when url is not 'pty' (the other end of the cable); "
+                               "empty with devices.puma = 'external'")
+    sample_clock: str = _f("arrival", choices=("arrival", "sender"),
+                           doc="arrival: place each sample on the workstation's clock from its arrival (no clock "
+                               "sync needed); sender: trust sample_time_ns as the workstation's clock")
     baudrate: int = _f(115200, lo=300, hi=4_000_000)
     paced: bool = _f(True, doc="hold each frame for its wire time at the baud rate (a real cable's latency)")
     max_speed_mps: float = _f(2.0, lo=0.0, hi=100.0, lo_open=True,
@@ -235,6 +262,9 @@ class LinkConfig:
     max_rate_radps: float = _f(5.0, lo=0.0, hi=100.0, lo_open=True,
                                doc="the same for |omega|")
     inject: str = _f("", doc="fault injection on the sending end: a faulty:// query, e.g. 'seed=1&bitflip=0.01'")
+    emulated_clock_offset_s: float = _f(0.0, lo=-1e7, hi=1e7,
+                                        doc="the emulated PUMA stamps its serial frames on a clock this far from "
+                                            "the workstation's, as a robot PC without clock sync would")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -326,6 +356,7 @@ class ExperimentConfig:
     devices: DevicesConfig
     link: LinkConfig
     realtime: RealtimeConfig
+    bus: BusSection = dataclasses.field(default_factory=BusSection)
     faults: FaultsConfig = dataclasses.field(default_factory=FaultsConfig)
     verdict: VerdictConfig = dataclasses.field(default_factory=VerdictConfig)
     thesis: ThesisPreset | None = None
@@ -352,6 +383,7 @@ SECTIONS: dict[str, type] = {
     "devices": DevicesConfig,
     "link": LinkConfig,
     "realtime": RealtimeConfig,
+    "bus": BusSection,
     "faults": FaultsConfig,
     "verdict": VerdictConfig,
 }
@@ -419,6 +451,14 @@ def _convert(file: str, key: str, value: Any, annotation: Any, meta: dict) -> An
             raise ConfigError(file, key, f"{value!r} is not allowed (allowed: {', '.join(choices)})")
         return value
     origin = typing.get_origin(annotation)
+    if origin is tuple and typing.get_args(annotation) == (str, Ellipsis):  # a list of names
+        if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
+            raise ConfigError(file, key, f"expected a list of strings, got {value!r}")
+        choices = meta.get("choices")
+        for v in value:
+            if choices and v not in choices:
+                raise ConfigError(file, key, f"{v!r} is not allowed (allowed: {', '.join(choices)})")
+        return tuple(value)
     if origin in (typing.Union, types.UnionType):  # float | str: beta = 0.02 or "derived"
         if isinstance(value, str):
             if value != "derived":
@@ -610,10 +650,18 @@ def _cross_check(cfg: ExperimentConfig, origin: dict[str, str]) -> None:
     if cfg.tracker.window_px >= min(cam.width_px, cam.height_px):
         fail("tracker.window_px", f"{cfg.tracker.window_px} px is not smaller than the image "
                                   f"({cam.width_px} x {cam.height_px} px)")
+    seed = cfg.tracker.seed_px
+    if cfg.tracker.mode == "corner" and not (len(seed) == 2 and 0.0 <= seed[0] <= cam.width_px - 1
+                                             and 0.0 <= seed[1] <= cam.height_px - 1):
+        where = f"{list(seed)} is not" if seed else "is not set: it must be"
+        fail("tracker.seed_px", f"{where} a pixel [u, v] inside the {cam.width_px} x {cam.height_px} image "
+                                "(tracker.mode = 'corner' starts at the strongest corner around it in the first frame)")
     for device in ("puma", "two_link", "camera"):
         module = getattr(cfg.devices, device)
         if module != "external" and not _MODULE_NAME.fullmatch(module):
             fail(f"devices.{device}", f"{module!r} is neither 'external' nor a Python module name (a.b.c)")
+    _check_link(cfg, fail)
+    _check_bus(cfg, fail)
     b = cfg.bounds
     for key, (lo, hi) in (("bounds.x1", b.x1), ("bounds.x2", b.x2), ("bounds.depth_m", b.depth_m)):
         if not lo < hi:
@@ -668,6 +716,57 @@ def _cross_check(cfg: ExperimentConfig, origin: dict[str, str]) -> None:
                                    f"{b.object_speed_max_mps} (Assumption 2.1)")
     if om.kind == "spiral" and om.radius_m + om.radius_rate_mps * cfg.experiment.duration_s < 0:
         fail("object_motion.radius_rate_mps", "the spiral's radius becomes negative before the end of the run")
+
+
+def _inner_port(url: str) -> str:
+    """The port a URL opens: faulty://INNER?OPTIONS unwrapped, a path resolved through its symlinks."""
+    while url.startswith("faulty://"):
+        url = url[len("faulty://"):].rpartition("?")[0] or url[len("faulty://"):]
+    if "://" in url:
+        return url
+    try:
+        return str(Path(url).resolve())
+    except (OSError, RuntimeError):
+        return url
+
+
+def _check_link(cfg: ExperimentConfig, fail: typing.Callable[[str, str], None]) -> None:
+    """Each end of the serial link its own port: 'pty' makes a pair; otherwise the workstation's url and the
+    emulated PUMA's puma_url are the two ends of a cable, and loop:// (one object inside one process) cannot
+    join two processes."""
+    link, emulated_puma = cfg.link, cfg.devices.puma != "external"
+    for key in ("url", "puma_url"):
+        if _inner_port(getattr(link, key)).startswith("loop://"):
+            fail(f"link.{key}", "loop:// is a loopback inside one process; the PUMA and the workstation are two "
+                                "processes: use 'pty' (a pseudo-terminal pair) or the two ends of a cable")
+    if link.url == "pty":
+        if link.puma_url:
+            fail("link.puma_url", f"{link.puma_url!r} is set but link.url = 'pty' makes both ends (a pseudo-terminal "
+                                  "pair); leave puma_url empty, or set link.url to the workstation's port")
+        return
+    if emulated_puma and not link.puma_url:
+        fail("link.puma_url", f"link.url = {link.url!r} is the workstation's end of a cable; the emulated PUMA "
+                              "(devices.puma) needs the other end: set link.puma_url, or devices.puma = 'external'")
+    if not emulated_puma and link.puma_url:
+        fail("link.puma_url", f"{link.puma_url!r} is set but devices.puma = 'external' starts no emulated PUMA to "
+                              "open it; leave it empty")
+    if link.puma_url and _inner_port(link.puma_url) == _inner_port(link.url):
+        fail("link.puma_url", f"{link.puma_url!r} is the same port as link.url {link.url!r}: the PUMA would write "
+                              "into the port the workstation reads; give the two ends of the cable")
+
+
+_HUB = re.compile(r"tcp/(?P<host>[^:/\s]+|\[[0-9A-Fa-f:]+\]):(?P<port>\d{1,5})")
+
+
+def _check_bus(cfg: ExperimentConfig, fail: typing.Callable[[str, str], None]) -> None:
+    m = _HUB.fullmatch(cfg.bus.hub)
+    if m is None or int(m["port"]) > 65535:
+        fail("bus.hub", f"{cfg.bus.hub!r} is not a zenoh TCP endpoint tcp/HOST:PORT (e.g. tcp/127.0.0.1:7447; "
+                        "port 0 picks a free one)")
+    for device in cfg.devices.wait_for:
+        if getattr(cfg.devices, device) != "external":
+            fail("devices.wait_for", f"{device!r} is not 'external' (devices.{device} = "
+                                     f"{getattr(cfg.devices, device)!r}): the launcher starts it itself")
 
 
 _MODULE_NAME = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")

@@ -2,10 +2,12 @@
 
 Per frame (Section 5.1): track the marker (``MarkerTracker``: KLT with re-anchoring), convert the pixel to
 normalised coordinates with the *configured* Kc (the calibrated one, not the camera's true intrinsics), take the
-camera velocity from the serial link's samples interpolated to the frame's exposure time (``VelocityBuffer``),
+camera velocity from the serial link's samples interpolated to the frame's exposure time (``VelocityBuffer``;
+with ``link.sample_clock = "arrival"`` each sample's time is first placed on this machine's clock from its
+arrival, ``rt.arrival_clock``, so the robot PC's clock need not be synchronised with it),
 run the estimator from the previous frame to this one (``FrameEstimation``), and publish the estimate on
-``rtp/observer/estimate``. Received velocities are re-published on ``rtp/workstation/velocity`` so that the
-recorder logs them as received beside the PUMA's own copy.
+``rtp/observer/estimate``. Received velocities are re-published on ``rtp/workstation/velocity`` (with their
+placed times) so that the recorder logs them as used beside the PUMA's own copy.
 
 The node has no maths of its own; it wires its inputs (``rt_pipeline.nodes.inputs``) to ``rt_pipeline.core``.
 ``Workstation.step(t_ns)`` polls the inputs (the lockstep runtime's tick, or the process's loop in ``run``).
@@ -24,22 +26,22 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from rt_pipeline.core.observers.interface import Estimator, ObserverStatus
 from rt_pipeline.core.observers.velocity_buffer import VelocityBuffer
-from rt_pipeline.core.vision.tracker import MarkerTracker
+from rt_pipeline.errors import UserError
 from rt_pipeline.experiment.config import ExperimentConfig, ObserverOptions, config_from_dict
 from rt_pipeline.experiment.estimators import make_estimator
-from rt_pipeline.experiment.tracking import tracker_config
+from rt_pipeline.experiment.tracking import TrackingNotices, make_tracker
 from rt_pipeline.io.bus import Bus, BusConfig
 from rt_pipeline.io.serial_link import SerialReader
 from rt_pipeline.nodes.inputs import FrameRecord, ReaderVelocities, frame_input
+from rt_pipeline.rt.arrival_clock import ArrivalClock
 from rt_pipeline.rt.handshake import CONTROL_KEY, wait_for_start
 from rt_pipeline.rt.periodic import HealthReporter, freeze_heap
 from rt_pipeline.rt.stats import LoopStats
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import CameraVelocity, Estimate, ProcessState, WorkstationStatus
+from rt_pipeline.wire.velocity_frame import FRAME_SIZE, wire_time_ns
 
 #: per-frame samples kept for statistics (30 Hz: 55 minutes)
 STAT_SAMPLES = 100_000
@@ -168,12 +170,17 @@ class Workstation:
     name = "workstation"
 
     def __init__(self, cfg: ExperimentConfig, estimator: Estimator, bus, frames, velocities,
-                 period_ns: int = 1_000_000, clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+                 period_ns: int = 1_000_000, clock_ns: Callable[[], int] = time.monotonic_ns,
+                 log: Callable[[str], None] | None = None) -> None:
+        """``log`` takes the tracking's lines (`TrackingNotices`: the target first found; not found or lost, for
+        loss episodes 1, 10, 100, ...); by default each is printed on stderr."""
         self.cfg = cfg
         self.period_ns = period_ns
         self.start_time_ns = 0
         self.end_time_ns = round((cfg.experiment.duration_s + 2.0) * 1e9)  # past the robots, to drain the link
-        self.tracker = MarkerTracker(tracker_config(cfg), np.array(cfg.camera.K_c))
+        self.tracker = make_tracker(cfg)  # tracker.mode: the printed marker, or a corner of the user's target
+        self.notices = TrackingNotices(cfg)
+        self._log = log if log is not None else lambda line: print(line, file=sys.stderr, flush=True)
         self.counters = WorkstationCounters()
         self.estimation = FrameEstimation(estimator, cfg.observer, self.counters)
         self.estimator = estimator
@@ -182,6 +189,9 @@ class Workstation:
         self.frames = frames
         self.velocities = velocities
         self.clock_ns = clock_ns
+        # link.sample_clock "arrival": the sender's stamps placed on this clock (no clock sync with the robot PC)
+        self.arrival_clock = ArrivalClock(wire_time_ns(FRAME_SIZE, cfg.link.baudrate)) \
+            if cfg.link.sample_clock == "arrival" else None
         self.estimate_pub = bus.publisher(keys.ESTIMATE)
         self.velocity_pub = bus.publisher(keys.WORKSTATION_VELOCITY)
         # (t, pixel, x_hat, position, quality, status) of the newest frames (all of a run of an hour or less)
@@ -189,7 +199,10 @@ class Workstation:
 
     def step(self, t_ns: int) -> None:
         for sample, received in self.velocities.poll():
-            self.counters.serial_us.append((received - sample.sample_time_ns) / 1e3)
+            self.counters.serial_us.append((received - sample.sample_time_ns) / 1e3)  # the sender's stamp
+            if self.arrival_clock is not None:
+                sample = dataclasses.replace(sample, sample_time_ns=self.arrival_clock.place(
+                    sample.sample_time_ns, received))
             self.estimation.add_velocity(sample)
             self.velocity_pub.put(sample.encode())
         self._pending.extend(self.frames.poll())
@@ -224,6 +237,8 @@ class Workstation:
             c.tracked += 1
         else:
             c.lost += 1
+        if (line := self.notices.note(record.header.seq, t_frame, result)) is not None:
+            self._log(line)
         status, flags = self.estimation.estimate(t_frame, result.normalised if result.ok else None)
         est = self.estimator
         estimate = Estimate(record.header.seq, t_frame, est.x_hat, est.position, result.pixel, status, flags,
@@ -252,7 +267,8 @@ def run(cfg: ExperimentConfig, bus, serial_url: str, wrap_inputs: InputWrapper |
     reader = SerialReader(serial_url, baudrate=cfg.link.baudrate,
                           max_abs=(cfg.link.max_speed_mps, cfg.link.max_rate_radps)).start()
     try:
-        frames, velocities = frame_input(cfg, bus), ReaderVelocities(reader)
+        source = frame_input(cfg, bus)  # FrameSourceError (a UserError) for a source that is refused
+        frames, velocities = source, ReaderVelocities(reader)
         if wrap_inputs is not None:
             frames, velocities = wrap_inputs(frames, velocities, cfg)
         ws = Workstation(cfg, make_estimator(cfg), bus, frames, velocities)
@@ -263,9 +279,9 @@ def run(cfg: ExperimentConfig, bus, serial_url: str, wrap_inputs: InputWrapper |
         t0 = wait_for_start(health, control, lambda: stop["flag"])
         if t0 is None:
             return 0
-        for source in (frames, velocities):
-            if hasattr(source, "start"):
-                source.start(t0)
+        for started in (frames, velocities) if source is frames else (frames, velocities, source):
+            if hasattr(started, "start"):  # the frame input itself too when a fault injector wraps it
+                started.start(t0)
         loop = LoopStats()  # only its tick count: the launcher's sign that the loop goes on
         reporter = HealthReporter(health, control, loop, state=ProcessState.RUNNING, period_ns=HEALTH_PERIOD_NS,
                                   on_publish=lambda seq, now: books.put(ws.counters.status(seq, now).encode()))
@@ -285,18 +301,19 @@ def run(cfg: ExperimentConfig, bus, serial_url: str, wrap_inputs: InputWrapper |
         finally:
             reporter.close(ProcessState.STOPPING)  # the last health and books, after the last frame
         time.sleep(0.1)
-        print(json.dumps({"workstation": _final_books(ws, reader, frames, velocities)}), file=sys.stderr)
+        print(json.dumps({"workstation": _final_books(ws, reader, frames, velocities, source)}), file=sys.stderr)
         return 0
     finally:
         reader.stop()
 
 
-def _final_books(ws: Workstation, reader: SerialReader, frames, velocities) -> dict:
+def _final_books(ws: Workstation, reader: SerialReader, frames, velocities, source=None) -> dict:
     c = ws.counters
     return {"frames": c.frames, "tracked": c.tracked, "velocities": c.velocities,
             "crc_errors": reader.decoder.crc_errors, "sequence_gaps": reader.decoder.sequence_gaps,
             "serial_us": list(c.serial_us), "track_us": list(c.track_us), "observer_us": list(c.observer_us),
             "counters": c.books() | {"decoder": reader.decoder.counters(),
+                                     "frame_source": getattr(source, "counters", {}),  # read, dropped, exhausted
                                      "injected": {**getattr(frames, "injected", {}),
                                                   **getattr(velocities, "injected", {})}}}
 
@@ -313,6 +330,9 @@ def main(argv: Sequence[str] | None = None, wrap_inputs: InputWrapper | None = N
     bus = Bus(BusConfig(connect=tuple(args.connect)))
     try:
         return run(cfg, bus, args.serial, wrap_inputs)
+    except UserError as exc:  # e.g. a frame source refused at open: one line (the launcher shows it), status 2
+        print(f"{MODULE}: error: {exc}", file=sys.stderr, flush=True)
+        return 2
     finally:
         bus.close()
 

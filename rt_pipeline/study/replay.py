@@ -6,21 +6,34 @@ estimate says how many velocity samples the workstation had taken in when it pro
 (``Estimate.velocities_used``). Replay feeds a fresh workstation the same inputs in the same order, so with the
 recorded estimator it reproduces the estimates exactly; with another (``--estimator``, ``--beta``) it shows what
 that one would have done on the very same measurements.
+
+The frames can come from a frame-source URL instead (``replay(..., frames_url=URL)``, ``rtp replay LOG --frames
+URL``): footage (``opencv:FILE``, ``folder:DIR``) read to its end and placed on the run's clock by the same
+``FramePacing`` as the workstation's real-time input (``camera.source_pacing``), without sleeping: frame k is
+stamped t0_ns + its offset, t0_ns the recording's (``run_t0_ns``), and checked and fitted to the configured size
+(``nodes.inputs.open_camera_source``). A frame within half a frame period of a recorded one takes the velocity
+samples the workstation had for that one; any other, every sample up to the first at or after its time.
+``export_frames`` (``rtp frames``) writes a recording's frames as such footage (PNG files and timestamps.csv,
+t_ns since t0_ns), which replays through ``folder:DIR`` to the recording's own estimates.
 """
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from rt_pipeline.core.vision.tracker import MarkerTracker
+from rt_pipeline.errors import FrameSourceError, RecordingError, UserError
 from rt_pipeline.experiment.config import ExperimentConfig, config_from_dict
 from rt_pipeline.experiment.estimators import gains_description, make_estimator
-from rt_pipeline.experiment.tracking import tracker_config
+from rt_pipeline.experiment.tracking import make_tracker
+from rt_pipeline.io.frames import PACING_MODES, FolderWriter
 from rt_pipeline.io.recorder import Recording
-from rt_pipeline.nodes.inputs import FrameRecord
+from rt_pipeline.nodes.inputs import FrameRecord, open_camera_source
 from rt_pipeline.nodes.workstation import FrameEstimation, Workstation, WorkstationCounters
 from rt_pipeline.rt.lockstep import MemoryBus
 from rt_pipeline.study.analysis import RunAnalysis
@@ -43,6 +56,8 @@ class ReplayResult:
     gains: str  # where its gains came from (``experiment.estimators.gains_description``)
     estimates: list[tuple[int, tuple[float, float, float]]]
     recorded: list[tuple[int, tuple[float, float, float]]]
+    frames: str = "recording"  # where the frames came from: the recording, or a frame-source URL
+    source_books: dict = dataclasses.field(default_factory=dict)  # a URL's: read, errors, out_of_order, resized
 
     @property
     def max_difference_m(self) -> float:
@@ -62,26 +77,39 @@ class ReplayResult:
             for (t1, p1), (t2, p2) in zip(self.estimates, self.recorded, strict=True))
 
 
-def replay(rec: Recording, estimator: str = "recorded", beta: float | None = None) -> ReplayResult:
+def replay(rec: Recording, estimator: str = "recorded", beta: float | None = None,
+           frames_url: str | None = None, pacing: str | None = None) -> ReplayResult:
     """The workstation again on the recording, running ``estimator`` ("recorded": the one the run used; with
-    ``beta``, the LMI design at that beta unless another estimator is named)."""
+    ``beta``, the LMI design at that beta unless another estimator is named), on the recording's frames or, with
+    ``frames_url``, on those of that frame-source URL (module docstring), paced by ``pacing`` (default: the
+    recording's ``camera.source_pacing``). ``FrameSourceError`` for a URL that cannot be opened, is refused
+    (size, time stamps) or is live."""
     cfg = config_from_dict(rec.config, f"{rec.path} (rtp.config)")
+    if pacing is not None:
+        if pacing not in PACING_MODES:
+            raise UserError(f"pacing {pacing!r} is not one of {', '.join(PACING_MODES)}")
+        cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, source_pacing=pacing))
     if estimator == "recorded":
         estimator = "lmi" if beta is not None else cfg.observer.estimator
     observer = dataclasses.replace(cfg.observer, estimator=estimator)
     if beta is not None:
         observer = dataclasses.replace(observer, beta=beta)
-    cfg = dataclasses.replace(cfg, observer=observer)
+    # the recorded samples already carry the times the workstation placed them at
+    cfg = dataclasses.replace(cfg, observer=observer, link=dataclasses.replace(cfg.link, sample_clock="sender"))
     frames, velocities = _Queue(), _Queue()
     ws = Workstation(cfg, make_estimator(cfg), MemoryBus(), frames, velocities)
     received = rec.topics.get(keys.WORKSTATION_VELOCITY, [])
     samples = [CameraVelocity(r["seq"], r["sample_time_ns"], tuple(r["v_c"]), tuple(r["omega"])) for r in received]
     estimates_recorded = rec.topics.get(keys.ESTIMATE, [])
     used_by_seq = {e["seq"]: e.get("velocities_used", 0) for e in estimates_recorded}
+    books: dict = {}
+    if frames_url is not None:
+        used_at = _VelocitiesAt(estimates_recorded, samples, round(1e9 / cfg.camera.frame_rate_hz))
+        footage = _footage(cfg, frames_url, run_t0_ns(rec), books)
     fed = 0
     out = []
-    for meta, image in rec.frames():
-        need = used_by_seq.get(meta["seq"], fed)
+    for meta, image in rec.frames() if frames_url is None else footage:
+        need = used_by_seq.get(meta["seq"], fed) if frames_url is None else used_at(meta["sample_time_ns"], fed)
         if need > fed:
             velocities.items = [(s, 0) for s in samples[fed:need]]
             fed = need
@@ -91,7 +119,78 @@ def replay(rec: Recording, estimator: str = "recorded", beta: float | None = Non
         estimate = ws.process(FrameRecord(header, image, 0))
         out.append((estimate.sample_time_ns, estimate.position))
     recorded = [(e["sample_time_ns"], tuple(e["position"])) for e in estimates_recorded]
-    return ReplayResult(estimator, gains_description(cfg), out, recorded)
+    return ReplayResult(estimator, gains_description(cfg), out, recorded, frames_url or "recording", books)
+
+
+def run_t0_ns(rec: Recording) -> int:
+    """The run's t0_ns (the clock at its t = 0: CLOCK_MONOTONIC in real time, the epoch in lockstep) from its
+    "rtp.run" metadata; ``RecordingError`` when it has none."""
+    t0 = rec.run.get("t0_ns")
+    if not isinstance(t0, int) or isinstance(t0, bool) or t0 <= 0:
+        raise RecordingError(f"{rec.path}: no t0_ns in its rtp.run metadata (cut short, or a run that never "
+                             "started): its frames' time since the run's start is not known")
+    return t0
+
+
+def export_frames(rec: Recording, folder: str | Path | FolderWriter,
+                  on_frame: Callable[[], None] | None = None) -> int:
+    """The recording's camera frames into ``folder`` (``io.frames.FolderWriter``, or one already made: lossless
+    PNG files and a timestamps.csv of file, t_ns, seq), each frame's t_ns its exposure mid-time minus the run's
+    t0_ns (``run_t0_ns``): time since the run's start, the footage's origin that ``FramePacing`` "timestamps"
+    takes, so that ``folder:DIR`` replays them on the recording's clock. ``on_frame()`` after each frame; returns
+    the number written. ``FrameSourceError`` for a folder that already holds images."""
+    t0 = run_t0_ns(rec)
+    with folder if isinstance(folder, FolderWriter) else FolderWriter(folder) as writer:
+        for meta, image in rec.frames():
+            writer.add(image, meta["sample_time_ns"] - t0, meta["seq"])
+            if on_frame is not None:
+                on_frame()
+    return writer.count
+
+
+def _footage(cfg: ExperimentConfig, url: str, t0_ns: int, books: dict) -> Iterator[tuple[dict, np.ndarray]]:
+    """(frame record, image) of the footage at ``url`` to its end, each stamped t0_ns + its ``FramePacing``
+    offset and fitted to the configured size; what it read and dropped goes into ``books`` at the end."""
+    source, fit, pacing = open_camera_source(cfg, url)
+    try:
+        if pacing is None:
+            raise FrameSourceError(f"{url}: a live camera or stream cannot be replayed; give footage "
+                                   "(opencv:FILE, folder:DIR)")
+        while True:
+            record = source.read()
+            if record is None:
+                if source.exhausted:
+                    return
+                continue  # an unreadable frame: counted by the source
+            offset = pacing.offset_ns(record.index, record.t_exposure_ns)
+            if offset is None:
+                continue  # out of order: counted by the pacing
+            yield {"seq": record.seq, "sample_time_ns": t0_ns + offset, "exposure_ns": 0}, fit(record.image)
+    finally:
+        books.update(source.counters, out_of_order=pacing.out_of_order if pacing else 0, resized=fit.resized)
+        source.close()
+
+
+class _VelocitiesAt:
+    """How many received velocity samples a frame from a URL takes in: those the workstation had for the recorded
+    frame nearest its time, within half a frame period; else every sample up to the first at or after it."""
+
+    def __init__(self, estimates: list[dict], samples: list[CameraVelocity], period_ns: int) -> None:
+        self.times = [e["sample_time_ns"] for e in estimates]
+        self.used = [e.get("velocities_used", 0) for e in estimates]
+        self.sample_times = [s.sample_time_ns for s in samples]
+        self.half_ns = period_ns // 2
+
+    def __call__(self, t_ns: int, fed: int) -> int:
+        i = bisect.bisect_left(self.times, t_ns)
+        near = [j for j in (i - 1, i) if 0 <= j < len(self.times) and abs(self.times[j] - t_ns) <= self.half_ns]
+        if near:
+            j = min(near, key=lambda j: abs(self.times[j] - t_ns))
+            return max(fed, min(self.used[j], len(self.sample_times)))
+        need = fed
+        while need < len(self.sample_times) and (need == 0 or self.sample_times[need - 1] < t_ns):
+            need += 1
+        return need
 
 
 @dataclass
@@ -119,7 +218,7 @@ def run_on_recording(rec: Recording, cfg: ExperimentConfig, name: str, pixels=No
     ``pixels`` (one [u, v] per estimate) and ``velocities`` (records like ``rtp/workstation/velocity``'s) replace
     the recorded ones, e.g. by the true projection or the true twist (``benchmarks/bias_breakdown.py``)."""
     estimator = make_estimator(cfg, name)
-    tracker = MarkerTracker(tracker_config(cfg), np.array(cfg.camera.K_c))
+    tracker = make_tracker(cfg)
     if velocities is None:
         velocities = rec.topics.get(keys.WORKSTATION_VELOCITY, [])
     counters = WorkstationCounters()

@@ -211,3 +211,67 @@ def test_read_before_open_is_an_error(video: Path):
     src.open()  # re-open starts again
     assert src.read().seq == 0
     src.close()
+
+
+def test_footage_knows_its_size_at_open_and_takes_no_frame(video: Path, tmp_path: Path):
+    src = open_frame_source(f"opencv:{video}")
+    assert src.size == (W, H) and not src.live and src.stamped
+    assert src.frames == 0 and src.read().seq == 0  # opening read no frame: the first read is frame 0
+    assert src.read().index == 1  # footage: each frame's position in it
+    src.close()
+    folder = tmp_path / "f"
+    folder.mkdir()
+    for k in range(2):
+        cv2.imwrite(str(folder / f"{k}.png"), test_frame(k))
+    src = open_frame_source(f"folder:{folder}")
+    assert src.size == (W, H) and not src.live and src.frames == 0
+    assert not src.stamped and "no timestamps CSV" in src.unstamped_reason()
+    assert src.read().index == 0
+    src.close()
+
+
+def test_a_timestamps_csv_missing_a_file_is_not_stamped(tmp_path: Path):
+    folder = tmp_path / "f"
+    folder.mkdir()
+    for k in range(3):
+        cv2.imwrite(str(folder / f"frame_{k}.png"), test_frame(k))
+    (folder / "timestamps.csv").write_text("file,t_ns\nframe_0.png,0\nframe_2.png,66666666\n")
+    src = open_frame_source(f"folder:{folder}")
+    assert not src.stamped and src.unstamped_reason() == "no t_ns in its timestamps CSV for frame_1.png"
+    src.close()
+
+
+def test_cameras_streams_and_the_bus_are_live():
+    from rt_pipeline.io.frames import OpenCVSource, ZenohFrameSource
+
+    assert OpenCVSource.live and ZenohFrameSource.live  # until opened, and a camera or stream stays so
+    src = OpenCVSource("opencv:rtsp://127.0.0.1:1/none", "rtsp://127.0.0.1:1/none")
+    assert src.live and not src.stamped and "camera or a stream" in src.unstamped_reason()
+
+
+def test_footage_can_be_peeked_at_and_skipped_without_decoding(video: Path, tmp_path: Path):
+    src = open_frame_source(f"opencv:{video}")
+    assert src.peek() == (0, 0) and src.peek() == (0, 0)  # looking twice does not move on
+    assert src.read().seq == 0
+    index, t_ns = src.peek()
+    assert index == 1 and t_ns == pytest.approx(1e9 / 30, abs=1e3)
+    src.skip()
+    src.skip()  # frame 2, never looked at
+    r = src.read()
+    assert (r.seq, r.index) == (3, 3) and r.t_exposure_ns == pytest.approx(3e9 / 30, abs=1e3)
+    assert np.abs(r.image.astype(int) - test_frame(3)).mean() < 3.0
+    assert src.skipped == 2 and src.gaps == 0  # skipped on purpose: not gaps
+    src.close()
+    folder = tmp_path / "f"
+    folder.mkdir()
+    for k in range(3):
+        cv2.imwrite(str(folder / f"frame_{k}.png"), test_frame(k))
+    (folder / "timestamps.csv").write_text("file,t_ns\nframe_0.png,0\nframe_1.png,10\nframe_2.png,20\n")
+    src = open_frame_source(f"folder:{folder}")
+    assert src.peek() == (0, 0)
+    src.skip()
+    assert src.peek() == (1, 10) and src.read().seq == 1 and src.peek() == (2, 20)
+    src.skip()
+    assert src.peek() is None and src.read() is None and src.exhausted
+    assert src.skipped == 2 and src.gaps == 1  # only the read past the end
+    src.close()

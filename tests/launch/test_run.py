@@ -191,6 +191,7 @@ def test_the_workstation_takes_frames_from_the_configured_url(tmp_path: Path) ->
     cfg = load_config("exp1_set1")
     cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, source_url=f"folder:{folder}"))
     frames = frame_input(cfg, bus=None)
+    frames.start(time.monotonic_ns())  # the run's t = 0: nothing is read before it
     try:
         assert isinstance(frames, SourceFrames)
         got, deadline = [], time.monotonic() + 5.0
