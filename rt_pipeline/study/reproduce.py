@@ -17,12 +17,12 @@ from pathlib import Path
 import numpy as np
 import rich.progress
 
-from rt_pipeline.core.vision.calibration import calibrate
 from rt_pipeline.experiment.config import ExperimentConfig, list_experiments, load_config
 from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
 from rt_pipeline.launch.lockstep import run_lockstep
 from rt_pipeline.launch.realtime import run_realtime
-from rt_pipeline.study.analysis import analyse, relative_position
+from rt_pipeline.study.analysis import analyse
+from rt_pipeline.study.calibration_run import calibrate_recording
 
 
 def run_one(cfg: ExperimentConfig, estimator: str, seed: int, out_dir: Path, mode: str = "lockstep",
@@ -42,14 +42,10 @@ def run_one(cfg: ExperimentConfig, estimator: str, seed: int, out_dir: Path, mod
 
 
 def recovered_kc(recording: Path) -> tuple[np.ndarray, float]:
-    """Kc by Eq. 2-15 from a static-point recording: lab truth (normalised) against the tracked pixels."""
-    rec = read_recording(recording, skip=(FRAME_TOPIC,))
-    estimates = rec.topics["rtp/observer/estimate"]
-    t_ns = np.array([e["sample_time_ns"] for e in estimates], dtype=float)
-    pixels = np.array([e["pixel"] for e in estimates], dtype=float)
-    r = relative_position(rec.topics["rtp/puma/state"], rec.topics["rtp/two_link/state"], t_ns)
-    keep = np.all(np.isfinite(pixels), axis=1)
-    result = calibrate(r[keep, :2] / r[keep, 2:3], pixels[keep])
+    """Kc by Eq. 2-15 from a static-point recording: the target from the encoders' forward kinematics
+    (normalised) against the tracked pixels (``study.calibration_run``, what ``rtp calibrate --from-recording``
+    runs)."""
+    result, _ = calibrate_recording(read_recording(recording, skip=(FRAME_TOPIC,)), points="encoders")
     return result.K_c, result.residual_rms_px
 
 
