@@ -61,7 +61,8 @@ class DeviceComponent(Protocol):
 
 def device_arguments(prog: str, serial: bool = False) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog)
-    parser.add_argument("--config", required=True, help="resolved experiment config (JSON from the launcher)")
+    parser.add_argument("--config", required=True, help="the run's resolved config: RUN_DIR/config.json, which "
+                        "rtp run writes and names at start")
     parser.add_argument("--connect", required=True, action="append", help="zenoh endpoint, e.g. tcp/127.0.0.1:7447")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--fifo", type=int, default=None, help="SCHED_FIFO priority for the loop, if permitted")

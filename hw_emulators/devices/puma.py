@@ -74,6 +74,8 @@ class PumaDevice:
         self.velocity_seq = 0
         self.velocity_skipped = 0  # 30 Hz samples whose time passed during missed periods
         self.epoch_ns = 0  # the sender's clock at the experiment's t = 0 (set by the runtime)
+        # link.emulated_clock_offset_s: the serial frames are stamped on a robot PC's own clock, this far off
+        self.serial_clock_offset_ns = round(float(config.get("link", {}).get("emulated_clock_offset_s", 0.0)) * 1e9)
 
     def begin_controlled_stop(self, t_ns: int) -> None:
         """The supervisor is gone: the arm decelerates to rest and holds (``StationBook.begin_stop``)."""
@@ -92,8 +94,7 @@ class PumaDevice:
         self.seq += 1
         if t_ns >= self._next_velocity_ns:
             v_c, w_c = station.sent_twist()
-            sample = CameraVelocity(self.velocity_seq, stamp, v_c, w_c)
-            self.serial.send(sample)
+            self.serial.send(CameraVelocity(self.velocity_seq, stamp + self.serial_clock_offset_ns, v_c, w_c))
             self.velocity_pub.put(CameraVelocity(self.velocity_seq, stamp, v_c, w_c).encode())
             _, _, v_true, w_true = station.true_state()  # ground truth for the velocity error of the run
             self.true_velocity_pub.put(CameraVelocity(self.velocity_seq, stamp, v_true, w_true).encode())

@@ -196,11 +196,18 @@ class Bus:
         self.close()
 
 
-def free_tcp_port() -> int:
-    """A currently free loopback TCP port (for a hub endpoint)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A currently free TCP port on ``host`` (for a hub endpoint)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.bind((host.strip("[]"), 0))
         return s.getsockname()[1]
+
+
+def resolve_hub(endpoint: str) -> str:
+    """``tcp/HOST:PORT`` as given, or with a free port on HOST in place of port 0."""
+    host, _, port = endpoint.removeprefix("tcp/").rpartition(":")
+    return endpoint if port != "0" else f"tcp/{host}:{free_tcp_port(host)}"
 
 
 def _publish_pattern(hub: str, key_expr: str, rate_hz: float, count: int) -> int:

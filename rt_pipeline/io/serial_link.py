@@ -5,6 +5,8 @@
   (like /dev/serial/by-id), so a pair torn down and made again looks like a cable unplugged and replugged.
 - The sender is the PUMA workstation's (``hw_emulators.devices.serial_sender``): in the lab it ran on
   another computer, and so it lives with the emulators.
+- ``python -m rt_pipeline.io.serial_link monitor URL`` decodes what arrives on a port and prints each sample
+  and the decoder's counters: a lab's first check of its own sender.
 - ``SerialReader``: reads in its own thread, feeds the streaming ``Decoder`` (a bad frame is counted and
   skipped), hands samples to the consumer through a bounded channel, and survives a port that disappears: it
   reopens with exponential backoff and counts it.
@@ -260,15 +262,60 @@ class SerialReader:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m rt_pipeline.io.serial_link pty-pair [--link-a PATH] [--link-b PATH]``"""
+    """``python -m rt_pipeline.io.serial_link pty-pair [--link-a PATH] [--link-b PATH]`` or
+    ``... monitor URL [--baud B] [--count N] [--timeout-s T] [--quiet]``"""
     parser = argparse.ArgumentParser(prog="python -m rt_pipeline.io.serial_link")
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("pty-pair", help="make a raw pty pair, print its two paths as JSON, relay until killed")
-    p.add_argument("--link-a", default=None, help="symlink to create for end A")
-    p.add_argument("--link-b", default=None, help="symlink to create for end B")
-    p.add_argument("--fifo", type=int, default=None, help="SCHED_FIFO priority for the relay thread")
+    p = sub.add_parser("pty-pair", help="make a raw pty pair (a cable stand-in), print its two paths as JSON, "
+                                        "relay until killed")
+    p.add_argument("--link-a", default=None, help="symlink to create for end A (default: none)")
+    p.add_argument("--link-b", default=None, help="symlink to create for end B (default: none)")
+    p.add_argument("--fifo", type=int, default=None, help="SCHED_FIFO priority for the relay thread (default: off)")
+    m = sub.add_parser("monitor", help="decode velocity frames arriving on a port as the workstation does: one "
+                                       "line per sample, then the decoder's counters as JSON")
+    m.add_argument("url", help="pyserial URL of the port: /dev/ttyUSB0, a pty end, socket://host:port")
+    m.add_argument("--baud", type=int, default=115200, help="baud rate, 8N1 (default: 115200)")
+    m.add_argument("--count", type=int, default=0, help="stop after this many samples (default: 0, no limit)")
+    m.add_argument("--timeout-s", type=float, default=10.0,
+                   help="stop after this long without a sample (default: 10)")
+    m.add_argument("--quiet", action="store_true", help="only the counters at the end")
     args = parser.parse_args(argv)
+    if args.command == "monitor":
+        return _monitor(args.url, args.baud, args.count, args.timeout_s, args.quiet)
     return _serve_pty_pair(args.link_a, args.link_b, args.fifo)
+
+
+def _monitor(url: str, baudrate: int, count: int, timeout_s: float, quiet: bool) -> int:
+    """Exit 0 when samples arrived and no frame was rejected, 1 otherwise (the counters say why)."""
+    reader = SerialReader(url, baudrate=baudrate).start()
+    got, first_ns = 0, None
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        while not stop.is_set() and (count <= 0 or got < count):
+            item = reader.channel.get(timeout=timeout_s)
+            if item is None:
+                break
+            sample, received = item
+            got += 1
+            if first_ns is None:
+                first_ns = received - sample.sample_time_ns
+            if not quiet:
+                v, w = sample.v_c, sample.omega
+                lag = received - sample.sample_time_ns - first_ns
+                print(f"seq {sample.seq} t {sample.sample_time_ns} ns (arrival {lag:+d} ns against the first) "
+                      f"v_c {v[0]:+.6f} {v[1]:+.6f} {v[2]:+.6f} m/s omega {w[0]:+.6f} {w[1]:+.6f} {w[2]:+.6f} rad/s",
+                      flush=True)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        reader.stop()
+    counters = reader.decoder.counters()
+    rejected = sum(counters[k] for k in ("crc_errors", "framing_errors", "non_finite", "out_of_range", "duplicates",
+                                         "reordered"))
+    print(json.dumps({"url": url, "samples": got, **counters,
+                      **({"port_error": reader.last_error} if reader.last_error else {})}), flush=True)
+    return 0 if got and not rejected else 1
 
 
 def _serve_pty_pair(link_a: str | None, link_b: str | None, fifo: int | None = None) -> int:

@@ -9,6 +9,7 @@ Ctrl-C or on a fault.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -23,7 +24,7 @@ from rich.live import Live
 from rt_pipeline.errors import LaunchError
 from rt_pipeline.experiment.config import ExperimentConfig
 from rt_pipeline.faults.workstation import MODULE as FAULTY_WORKSTATION
-from rt_pipeline.io.bus import Bus, BusConfig, free_tcp_port
+from rt_pipeline.io.bus import Bus, BusConfig, resolve_hub
 from rt_pipeline.io.recorder import RecorderProcess
 from rt_pipeline.io.serial_link import PtyPair
 from rt_pipeline.launch.devices import DEVICE_ORDER
@@ -189,17 +190,18 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
     recording = Path(recording) if recording is not None else Path("out") / f"{cfg.experiment.id}_realtime.mcap"
     run_dir = recording.with_suffix("")
     run_dir.mkdir(parents=True, exist_ok=True)
+    hub = resolve_hub(cfg.bus.hub)
+    cfg = dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, hub=hub))  # the run's config names its hub
     resolved = run_dir / "config.json"
     resolved.write_text(json.dumps(cfg.to_dict()))
-    hub = f"tcp/127.0.0.1:{free_tcp_port()}"
-    bus = Bus(BusConfig(listen=(hub,)))
-    pty = None
-    if cfg.link.url == "pty":
-        pty = PtyPair(run_dir / "serial_puma", run_dir / "serial_workstation")
-        puma_end, workstation_end = pty.url_a, pty.url_b
-    else:
-        puma_end, workstation_end = cfg.link.url, cfg.link.url
-    if cfg.link.inject:  # rt_pipeline.faults.serial on the PUMA's end: a bad line, by URL
+    try:
+        bus = Bus(BusConfig(listen=(hub,)))
+    except Exception as exc:  # zenoh raises its own error type for an endpoint it cannot listen on
+        raise LaunchError(f"cannot open the bus hub on {hub} (bus.hub): {exc}") from None
+    puma_end, workstation_end, pty = _serial_ends(cfg, run_dir)
+    print(f"rtp run: bus hub {hub}; serial: workstation {workstation_end}, PUMA "
+          f"{puma_end or '(external, not opened here)'}; run config {resolved}", file=sys.stderr, flush=True)
+    if cfg.link.inject and puma_end:  # rt_pipeline.faults.serial on the PUMA's end: a bad line, by URL
         puma_end = f"faulty://{puma_end}?{cfg.link.inject}"
     if on_bus is not None:
         on_bus(bus, hub)
@@ -242,7 +244,7 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
         workstation = FAULTY_WORKSTATION if cfg.faults.schedule else WORKSTATION
         ws_args = [workstation, *common, "--serial", workstation_end]
         processes.append(_spawn("workstation", ws_args, run_dir))
-        names = {p.name for p in processes}
+        names = {p.name for p in processes} | set(cfg.devices.wait_for)
 
         watch = _FaultWatch(processes, cfg.realtime.hang_timeout_s)
 
@@ -269,7 +271,11 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
             if names <= ready:
                 break
             if time.monotonic() > deadline:
-                raise LaunchError(f"not ready after {ready_timeout_s:g} s: {', '.join(sorted(names - ready))}")
+                missing = sorted(names - ready)
+                outside = [n for n in missing if n in cfg.devices.wait_for]
+                hint = (f" ({', '.join(outside)}: external, expected to join the bus at {hub} and report on "
+                        f"rtp/<device>/health; see docs/HARDWARE.md)") if outside else ""
+                raise LaunchError(f"not ready after {ready_timeout_s:g} s: {', '.join(missing)}{hint}")
             time.sleep(0.02)
         pre_roll_s = 3.0  # the robots' pre-rolls start before t = 0
         t0 = time.monotonic_ns() + round((lead_s + pre_roll_s) * 1e9)
@@ -314,7 +320,8 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
                  for n, h in states.items() if n != "workstation"}
         counters = _workstation_counters(run_dir / "workstation.log")
         recorder.add_metadata("rtp.run", {"mode": "realtime", "seed": seed,
-                                          "estimator": cfg.observer.estimator,
+                                          "estimator": cfg.observer.estimator, "hub": hub,
+                                          "serial": {"workstation": workstation_end, "puma": puma_end},
                                           "t0_ns": locals().get("t0", 0), "loops": loops, "counters": counters,
                                           "failure": str(failure) if failure else "", "faults": faults})
         recorder.close()
@@ -326,6 +333,16 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
     return {"recording": str(recording), "loops": loops, "counters": counters, "faults": faults,
             "recorded_counts": dict(recorder.counts),
             "process_stats": _process_stats(run_dir)}
+
+
+def _serial_ends(cfg: ExperimentConfig, run_dir: Path) -> tuple[str, str, PtyPair | None]:
+    """(PUMA's end, workstation's end, the pty pair or None): link.url "pty" makes a pair whose ends are also
+    RUN_DIR/serial_puma and RUN_DIR/serial_workstation; otherwise link.url is the workstation's end and
+    link.puma_url the emulated PUMA's ("" when the PUMA is external)."""
+    if cfg.link.url == "pty":
+        pty = PtyPair(run_dir / "serial_puma", run_dir / "serial_workstation")
+        return pty.url_a, pty.url_b, pty
+    return cfg.link.puma_url, cfg.link.url, None
 
 
 def _process_stats(run_dir: Path) -> dict:

@@ -1,0 +1,66 @@
+"""A sender's sample times placed on the receiver's clock, from arrival times alone (no clock sync).
+
+A robot PC stamps each velocity sample with its own clock, t_k; the workstation reads the frame's last byte at
+a_k on its own. With w the frame's wire time at the line's baud rate (the last byte cannot arrive earlier than
+w after the first left) and d_k >= 0 the rest of the transport delay (the sender's and the receiver's
+scheduling, buffers):
+
+    a_k = t_k + theta + w + d_k        theta: the receiver's clock minus the sender's
+
+so each sample bounds the offset from above, theta <= a_k - w - t_k, and the lowest bound over a window,
+
+    theta_hat = min_{j in window} (a_j - w - t_j) = theta + min_j d_j ,
+
+is off by the smallest transport delay seen, not by a typical one (the lowest-delay filter of NTP and of PTP
+servos). A sample is placed at t_k + theta_hat. The window (``window`` samples, 10 s at 30 Hz by default) lets
+the estimate follow the drift of two free-running crystals (tens of ppm: under 1 ms in 10 s); a bound more than
+``reset_ns`` above the estimate (a sender restarted with another clock) starts the estimate again from it.
+
+``ArrivalClock`` is built once and ``place()``d per sample; it keeps a fixed-size deque and allocates nothing
+else per sample.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+#: samples whose bounds are kept: 10 s of a 30 Hz stream
+DEFAULT_WINDOW = 300
+#: a bound this far above the estimate means the sender's clock jumped: start again
+DEFAULT_RESET_NS = 1_000_000_000
+
+
+class ArrivalClock:
+    """``place(sample_time_ns, arrival_ns) -> placed_ns`` on the receiver's clock (module docstring).
+
+    ``wire_ns``: a frame's wire time (``velocity_frame.wire_time_ns(FRAME_SIZE, baudrate)``). ``offset_ns`` is
+    the current estimate theta_hat (None before the first sample); ``resets`` counts clock jumps.
+    """
+
+    def __init__(self, wire_ns: int, window: int = DEFAULT_WINDOW, reset_ns: int = DEFAULT_RESET_NS) -> None:
+        if window < 1:
+            raise ValueError(f"window must be at least 1 sample, got {window}")
+        self.wire_ns = int(wire_ns)
+        self.window = int(window)
+        self.reset_ns = int(reset_ns)
+        self.resets = 0
+        self._index = 0
+        self._minima: deque[tuple[int, int]] = deque()  # (index, bound), bounds increasing: a monotonic queue
+
+    @property
+    def offset_ns(self) -> int | None:
+        return self._minima[0][1] if self._minima else None
+
+    def place(self, sample_time_ns: int, arrival_ns: int) -> int:
+        bound = arrival_ns - self.wire_ns - sample_time_ns
+        minima = self._minima
+        if minima and bound - minima[0][1] > self.reset_ns:
+            minima.clear()
+            self.resets += 1
+        while minima and minima[-1][1] >= bound:
+            minima.pop()
+        minima.append((self._index, bound))
+        if minima[0][0] <= self._index - self.window:
+            minima.popleft()
+        self._index += 1
+        return sample_time_ns + minima[0][1]

@@ -1,0 +1,190 @@
+"""The swaps of docs/HARDWARE.md done as a lab does them, each end started by the test and ended by its PID:
+
+- a serial cable: a pseudo-terminal pair made by ``python -m rt_pipeline.io.serial_link pty-pair`` stands in for
+  it; the workstation opens one end (``link.url``), the emulated PUMA the other (``link.puma_url``), and the
+  PUMA's clock is 1000 s off the workstation's, as a robot PC's would be without clock sync;
+- devices that join the bus from outside: the PUMA and the two-link run as processes the test starts itself,
+  joined to the run through its configured hub endpoint (``bus.hub``), and the result agrees with a normal run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from rt_pipeline.io.bus import free_tcp_port
+from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
+
+ROOT = Path(__file__).resolve().parents[2]
+BASE = ROOT / "configs" / "exp2_set1.toml"
+DURATION_S = 6.0
+#: what a loaded shared host may cost a run beyond the swap itself: loops missing periods, late frames
+LOAD_REASONS = ("missed", "arrived late", "slow")
+
+pytestmark = pytest.mark.realtime
+
+
+def write_config(path: Path, body: str) -> Path:
+    path.write_text(f'base = "{BASE}"\n\n{body}\n', encoding="utf-8")
+    return path
+
+
+class Proc:
+    """A child process whose stderr lines are collected by a thread; ended by its PID."""
+
+    def __init__(self, args: list[str], log: Path) -> None:
+        self.lines: list[str] = []
+        self.log = log
+        self.popen = subprocess.Popen([sys.executable, "-m", *args], cwd=ROOT, stdout=subprocess.PIPE,
+                                      stderr=subprocess.STDOUT, text=True)
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        with self.log.open("w") as fh:
+            for line in self.popen.stdout:
+                self.lines.append(line.rstrip("\n"))
+                fh.write(line)
+
+    def wait_line(self, text: str, timeout_s: float) -> str:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for line in self.lines:
+                if text in line:
+                    return line
+            if self.popen.poll() is not None:
+                break
+            time.sleep(0.05)
+        raise AssertionError(f"no line with {text!r}: {self.lines[-20:]}")
+
+    def wait(self, timeout_s: float) -> int:
+        code = self.popen.wait(timeout=timeout_s)
+        self._thread.join(timeout=5)
+        return code
+
+    def end(self) -> None:
+        if self.popen.poll() is None:
+            os.kill(self.popen.pid, signal.SIGTERM)
+            try:
+                self.popen.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                os.kill(self.popen.pid, signal.SIGKILL)
+                self.popen.wait(timeout=5)
+
+
+def cable(tmp_path: Path) -> tuple[Proc, dict]:
+    """The cable stand-in: a pty pair in a process of its own, its two ends printed as JSON."""
+    proc = Proc(["rt_pipeline.io.serial_link", "pty-pair", "--link-a", str(tmp_path / "robot_end"),
+                 "--link-b", str(tmp_path / "workstation_end")], tmp_path / "cable.log")
+    ends = json.loads(proc.wait_line('"a"', 20))
+    return proc, ends
+
+
+def run_args(config: Path, out: Path) -> list[str]:
+    return ["rt_pipeline", "run", str(config), "--duration", str(DURATION_S), "--quiet", "--out", str(out),
+            "--json", str(out / "report.json")]
+
+
+def judged_ok(code: int, report: dict) -> None:
+    """Exit 0 with an ok verdict; or degraded only for what a loaded host costs (never the swap's doing)."""
+    reasons = report["reasons"]
+    if code == 3:
+        assert all(any(word in r for word in LOAD_REASONS) for r in reasons), reasons
+    else:
+        assert code == 0 and report["verdict"] == "ok", (code, reasons)
+
+
+def test_a_serial_cable_with_a_robot_pc_on_its_own_clock(tmp_path: Path) -> None:
+    wire, ends = cable(tmp_path)
+    try:
+        config = write_config(tmp_path / "cable.toml", f'[link]\nurl = "{ends["b"]}"\npuma_url = "{ends["a"]}"\n'
+                                                       "emulated_clock_offset_s = 1000.0")
+        out = tmp_path / "out"
+        run = Proc(run_args(config, out), tmp_path / "run.log")
+        try:
+            hub_line = run.wait_line("rtp run: bus hub tcp/127.0.0.1:", 60)
+            code = run.wait(240)
+        finally:
+            run.end()
+    finally:
+        wire.end()
+    assert ends["b"] in hub_line and ends["a"] in hub_line
+    report = json.loads((out / "report.json").read_text())
+    judged_ok(code, report)
+    v = report["velocity_messages"]
+    assert v["received"] == v["sent"] > 25 * DURATION_S and v["crc_errors"] == 0 and v["gaps"] == 0
+    assert report["degraded_frames"]["stale"] == 0  # every sample placed on the workstation's clock
+    rec = read_recording(out / "exp2_set1_realtime_seed0.mcap", skip=(FRAME_TOPIC,))
+    hub = hub_line.split("bus hub ")[1].split(";")[0]
+    assert rec.run["hub"] == hub == rec.config["bus"]["hub"]
+
+
+def test_devices_started_outside_the_launcher_join_through_the_hub(tmp_path: Path) -> None:
+    hub = f"tcp/127.0.0.1:{free_tcp_port()}"
+    wire, ends = cable(tmp_path)
+    procs: list[Proc] = []
+    try:
+        config = write_config(tmp_path / "outside.toml",
+                              f'[devices]\npuma = "external"\ntwo_link = "external"\nwait_for = ["puma", "two_link"]\n'
+                              f'[link]\nurl = "{ends["b"]}"\n[bus]\nhub = "{hub}"')
+        out = tmp_path / "outside"
+        run = Proc(run_args(config, out), tmp_path / "run.log")
+        procs.append(run)
+        line = run.wait_line(f"rtp run: bus hub {hub}", 60)
+        resolved = line.split("run config ")[1].strip()  # the run's config, as the launcher wrote it
+        common = ["--config", resolved, "--connect", hub]
+        procs.append(Proc(["hw_emulators.devices.puma", *common, "--serial", ends["a"]], tmp_path / "puma.log"))
+        procs.append(Proc(["hw_emulators.devices.two_link", *common], tmp_path / "two_link.log"))
+        code = run.wait(240)
+        for p in procs[1:]:
+            assert p.wait(30) == 0, p.lines[-5:]  # the launcher's stop command ended them
+    finally:
+        for p in procs:
+            p.end()
+        wire.end()
+    report = json.loads((out / "report.json").read_text())
+    judged_ok(code, report)
+    normal_out = tmp_path / "normal"
+    normal = Proc(run_args(write_config(tmp_path / "normal.toml", ""), normal_out), tmp_path / "normal.log")
+    try:
+        normal_code = normal.wait(240)
+    finally:
+        normal.end()
+    expected = json.loads((normal_out / "report.json").read_text())
+    judged_ok(normal_code, expected)
+    for axis in "xyz":
+        assert abs(report["rms_m"][axis] - expected["rms_m"][axis]) < 0.02, (axis, report["rms_m"],
+                                                                            expected["rms_m"])
+    assert report["frames"]["received"] == expected["frames"]["received"]
+
+
+def test_footage_in_a_folder_as_the_camera(tmp_path: Path) -> None:
+    """A lockstep run's frames exported (``rtp frames``) and played back as the camera of a real-time run: the
+    folder source starts at the run's start, is paced at the frame rate and stamped on the run's clock."""
+    lockstep_out = tmp_path / "lockstep"
+    subprocess.run([sys.executable, "-m", "rt_pipeline", "run", str(BASE), "--mode", "lockstep", "--duration",
+                    str(DURATION_S), "--out", str(lockstep_out), "--accept-degraded"],
+                   cwd=ROOT, check=True, capture_output=True, timeout=300)
+    footage = tmp_path / "footage"
+    subprocess.run([sys.executable, "-m", "rt_pipeline", "frames", str(lockstep_out / "exp2_set1_lockstep_seed0.mcap"),
+                    "--out", str(footage)], cwd=ROOT, check=True, capture_output=True, timeout=300)
+    config = write_config(tmp_path / "footage.toml", f'[devices]\ncamera = "external"\n'
+                                                     f'[camera]\nsource_url = "folder:{footage}"')
+    out = tmp_path / "out"
+    run = Proc(run_args(config, out), tmp_path / "run.log")
+    try:
+        code = run.wait(240)
+    finally:
+        run.end()
+    report = json.loads((out / "report.json").read_text())
+    judged_ok(code, report)
+    frames = round(DURATION_S * 30) + 1
+    assert report["frames"]["received"] == report["frames"]["tracked"] == frames, report["frames"]
