@@ -51,7 +51,7 @@ class _Queue:
 class SerialSender:
     """Write velocity frames; ``send(sample)`` never blocks the caller for long.
 
-    Unpaced (the default), ``send`` writes the 67-byte frame at once from the caller's thread: a write to a tty
+    Unpaced (the default), ``send`` writes the 68-byte frame at once from the caller's thread: a write to a tty
     that is not full returns in microseconds, and a hand-off to another thread would cost a wake-up (tens to
     hundreds of microseconds on a busy machine). With ``paced`` a writer thread holds each frame for its wire
     time at ``baudrate`` (8N1) and never starts a frame before the previous one has left the line, so the

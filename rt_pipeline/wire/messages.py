@@ -20,6 +20,8 @@ from rt_pipeline.errors import WireError
 
 VERSION = 1
 _HEADER = struct.Struct("<BBIq")
+#: sequence numbers are u32 on the wire and wrap: a 1 kHz stream passes 2^32 after 49.7 days
+SEQ_MASK = 0xFFFF_FFFF
 
 
 Vec3 = tuple[float, float, float]
@@ -72,7 +74,8 @@ def encode_robot_state(seq: int, sample_time_ns: int, q: tuple[float, ...], qd: 
     n = len(q)
     if len(qd) != n or n > 16:
         raise WireError(f"q and qd must have the same length (<= 16), got {len(q)} and {len(qd)}")
-    return _ROBOT_STATE[n].pack(RobotState.TYPE, VERSION, seq, sample_time_ns, n, *q, *qd, *position, *orientation)
+    return _ROBOT_STATE[n].pack(RobotState.TYPE, VERSION, seq & SEQ_MASK, sample_time_ns, n, *q, *qd, *position,
+                                *orientation)
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,7 +93,8 @@ class CameraVelocity:
     omega: Vec3
 
     def encode(self) -> bytes:
-        return _HEADER.pack(self.TYPE, VERSION, self.seq, self.sample_time_ns) + self._BODY.pack(*self.v_c, *self.omega)
+        return _HEADER.pack(self.TYPE, VERSION, self.seq & SEQ_MASK, self.sample_time_ns) + self._BODY.pack(
+            *self.v_c, *self.omega)
 
     @classmethod
     def _decode(cls, seq: int, t: int, body: bytes) -> CameraVelocity:
@@ -119,7 +123,7 @@ class FrameHeader:
     SIZE: ClassVar[int] = _HEADER.size + 13
 
     def encode(self) -> bytes:
-        return _HEADER.pack(self.TYPE, VERSION, self.seq, self.sample_time_ns) + self._BODY.pack(
+        return _HEADER.pack(self.TYPE, VERSION, self.seq & SEQ_MASK, self.sample_time_ns) + self._BODY.pack(
             self.width, self.height, self.stride, self.encoding, self.exposure_ns)
 
     @classmethod
@@ -162,7 +166,7 @@ again from its held depth);
     published_ns: int = 0
 
     def encode(self) -> bytes:
-        return _HEADER.pack(self.TYPE, VERSION, self.seq, self.sample_time_ns) + self._BODY.pack(
+        return _HEADER.pack(self.TYPE, VERSION, self.seq & SEQ_MASK, self.sample_time_ns) + self._BODY.pack(
             *self.x_hat, *self.position, *self.pixel, self.status, self.flags, self.velocities_used,
             self.received_ns, self.tracked_ns, self.published_ns)
 
@@ -207,7 +211,7 @@ class Health:
     compute_max_us: float = 0.0
 
     def encode(self) -> bytes:
-        return _HEADER.pack(self.TYPE, VERSION, self.seq, self.sample_time_ns) + self._BODY.pack(
+        return _HEADER.pack(self.TYPE, VERSION, self.seq & SEQ_MASK, self.sample_time_ns) + self._BODY.pack(
             self.state, self.ticks, self.missed, self.overruns, self.lateness_p50_us, self.lateness_p99_us,
             self.lateness_max_us, self.compute_p50_us, self.compute_p99_us, self.compute_max_us)
 
@@ -244,7 +248,7 @@ class WorkstationStatus:
     observer_errors: int = 0
 
     def encode(self) -> bytes:
-        return _HEADER.pack(self.TYPE, VERSION, self.seq, self.sample_time_ns) + self._BODY.pack(
+        return _HEADER.pack(self.TYPE, VERSION, self.seq & SEQ_MASK, self.sample_time_ns) + self._BODY.pack(
             self.frames, self.tracked, self.lost, self.estimates, self.velocities, self.stale_frames,
             self.held_frames, self.restarts, self.observer_errors)
 

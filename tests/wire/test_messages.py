@@ -136,3 +136,12 @@ def test_health_takes_keywords_and_names_its_state() -> None:
     raw[14] = 9  # no such state
     with pytest.raises(WireError, match="unknown state 9"):
         decode(bytes(raw))
+
+
+def test_sequence_numbers_wrap_at_2_to_the_32() -> None:
+    """A 1 kHz stream passes 2^32 after 49.7 days: the u32 on the wire wraps instead of failing to pack."""
+    from rt_pipeline.wire.messages import decode, encode_robot_state
+
+    state = decode(encode_robot_state(2**32 + 5, 1, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)))
+    velocity = decode(CameraVelocity(2**32 + 7, 1, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)).encode())
+    assert (state.seq, velocity.seq) == (5, 7)
