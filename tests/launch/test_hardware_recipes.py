@@ -3,8 +3,10 @@
 - a serial cable: a pseudo-terminal pair made by ``python -m rt_pipeline.io.serial_link pty-pair`` stands in for
   it; the workstation opens one end (``link.url``), the emulated PUMA the other (``link.puma_url``), and the
   PUMA's clock is 1000 s off the workstation's, as a robot PC's would be without clock sync;
-- devices that join the bus from outside: the PUMA and the two-link run as processes the test starts itself,
-  joined to the run through its configured hub endpoint (``bus.hub``), and the result agrees with a normal run.
+- devices that join the bus from outside and footage as the camera: the PUMA and the two-link run as processes
+  the test starts itself, joined to the run through its configured hub endpoint (``bus.hub``), the camera is
+  the cable run's frames played from a folder, and the result agrees with the cable run's, whose devices the
+  launcher started.
 """
 
 from __future__ import annotations
@@ -20,12 +22,13 @@ from pathlib import Path
 
 import pytest
 
+from rt_pipeline.cli import main
 from rt_pipeline.io.bus import free_tcp_port
 from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
 
 ROOT = Path(__file__).resolve().parents[2]
 BASE = ROOT / "configs" / "exp2_set1.toml"
-DURATION_S = 6.0
+DURATION_S = 5.0
 #: what a loaded shared host may cost a run beyond the swap itself: loops missing periods, late frames
 LOAD_REASONS = ("missed", "arrived late", "slow")
 
@@ -102,7 +105,11 @@ def judged_ok(code: int, report: dict) -> None:
         assert code == 0 and report["verdict"] == "ok", (code, reasons)
 
 
-def test_a_serial_cable_with_a_robot_pc_on_its_own_clock(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def cable_run(tmp_path_factory) -> tuple[int, dict, str, dict, Path]:
+    """Recipe 1: the emulated PUMA on one end of the cable, the workstation on the other, the PUMA's clock 1000 s
+    off; (exit status, report, the hub line, the cable's ends, the output folder)."""
+    tmp_path = tmp_path_factory.mktemp("cable")
     wire, ends = cable(tmp_path)
     try:
         config = write_config(tmp_path / "cable.toml", f'[link]\nurl = "{ends["b"]}"\npuma_url = "{ends["a"]}"\n'
@@ -116,8 +123,12 @@ def test_a_serial_cable_with_a_robot_pc_on_its_own_clock(tmp_path: Path) -> None
             run.end()
     finally:
         wire.end()
+    return code, json.loads((out / "report.json").read_text()), hub_line, ends, out
+
+
+def test_a_serial_cable_with_a_robot_pc_on_its_own_clock(cable_run) -> None:
+    code, report, hub_line, ends, out = cable_run
     assert ends["b"] in hub_line and ends["a"] in hub_line
-    report = json.loads((out / "report.json").read_text())
     judged_ok(code, report)
     v = report["velocity_messages"]
     assert v["received"] == v["sent"] > 25 * DURATION_S and v["crc_errors"] == 0 and v["gaps"] == 0
@@ -127,13 +138,22 @@ def test_a_serial_cable_with_a_robot_pc_on_its_own_clock(tmp_path: Path) -> None
     assert rec.run["hub"] == hub == rec.config["bus"]["hub"]
 
 
-def test_devices_started_outside_the_launcher_join_through_the_hub(tmp_path: Path) -> None:
+def test_devices_outside_the_launcher_and_footage_as_the_camera(tmp_path: Path, cable_run) -> None:
+    """Recipes 3 and 5 in one run, compared with recipe 1's: the PUMA and the two-link as processes the test
+    starts, joined through a fixed hub, the PUMA on a cable of its own; the camera is the cable run's frames,
+    exported with ``rtp frames`` and played from a folder by their own time stamps (started at the run's start,
+    stamped on its clock). The same experiment as the cable run, whose devices the launcher started."""
+    footage = tmp_path / "footage"
+    assert main(["frames", str(cable_run[4] / "exp2_set1_realtime_seed0.mcap"), "--out", str(footage)]) == 0
+    exported = len(list(footage.glob("*.png")))
     hub = f"tcp/127.0.0.1:{free_tcp_port()}"
     wire, ends = cable(tmp_path)
     procs: list[Proc] = []
     try:
         config = write_config(tmp_path / "outside.toml",
-                              f'[devices]\npuma = "external"\ntwo_link = "external"\nwait_for = ["puma", "two_link"]\n'
+                              '[devices]\npuma = "external"\ntwo_link = "external"\ncamera = "external"\n'
+                              'wait_for = ["puma", "two_link"]\n'
+                              f'[camera]\nsource_url = "folder:{footage}"\nsource_pacing = "timestamps"\n'
                               f'[link]\nurl = "{ends["b"]}"\n[bus]\nhub = "{hub}"')
         out = tmp_path / "outside"
         run = Proc(run_args(config, out), tmp_path / "run.log")
@@ -152,39 +172,8 @@ def test_devices_started_outside_the_launcher_join_through_the_hub(tmp_path: Pat
         wire.end()
     report = json.loads((out / "report.json").read_text())
     judged_ok(code, report)
-    normal_out = tmp_path / "normal"
-    normal = Proc(run_args(write_config(tmp_path / "normal.toml", ""), normal_out), tmp_path / "normal.log")
-    try:
-        normal_code = normal.wait(240)
-    finally:
-        normal.end()
-    expected = json.loads((normal_out / "report.json").read_text())
-    judged_ok(normal_code, expected)
+    assert report["frames"]["received"] == report["frames"]["tracked"] == exported > 25 * DURATION_S
+    expected = cable_run[1]
     for axis in "xyz":
         assert abs(report["rms_m"][axis] - expected["rms_m"][axis]) < 0.02, (axis, report["rms_m"],
                                                                             expected["rms_m"])
-    assert report["frames"]["received"] == expected["frames"]["received"]
-
-
-def test_footage_in_a_folder_as_the_camera(tmp_path: Path) -> None:
-    """A lockstep run's frames exported (``rtp frames``) and played back as the camera of a real-time run: the
-    folder source starts at the run's start, is paced at the frame rate and stamped on the run's clock."""
-    lockstep_out = tmp_path / "lockstep"
-    subprocess.run([sys.executable, "-m", "rt_pipeline", "run", str(BASE), "--mode", "lockstep", "--duration",
-                    str(DURATION_S), "--out", str(lockstep_out), "--accept-degraded"],
-                   cwd=ROOT, check=True, capture_output=True, timeout=300)
-    footage = tmp_path / "footage"
-    subprocess.run([sys.executable, "-m", "rt_pipeline", "frames", str(lockstep_out / "exp2_set1_lockstep_seed0.mcap"),
-                    "--out", str(footage)], cwd=ROOT, check=True, capture_output=True, timeout=300)
-    config = write_config(tmp_path / "footage.toml", f'[devices]\ncamera = "external"\n'
-                                                     f'[camera]\nsource_url = "folder:{footage}"')
-    out = tmp_path / "out"
-    run = Proc(run_args(config, out), tmp_path / "run.log")
-    try:
-        code = run.wait(240)
-    finally:
-        run.end()
-    report = json.loads((out / "report.json").read_text())
-    judged_ok(code, report)
-    frames = round(DURATION_S * 30) + 1
-    assert report["frames"]["received"] == report["frames"]["tracked"] == frames, report["frames"]
