@@ -22,7 +22,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from hw_emulators.devices.common import device_arguments, read_config, run_realtime
+from hw_emulators.devices.common import device_arguments, fifo_priority, read_config, run_realtime
 from hw_emulators.devices.transport import DeviceSession
 from hw_emulators.lab import LabSetup
 from hw_emulators.models import two_link
@@ -340,7 +340,8 @@ def main(argv: list[str] | None = None) -> int:
         device.start_time_ns = round(device.sensor.exposure_s * 1e9 / 2) + 300_000
         device.pose_wait_s = 0.010
         device.warm_up()
-        return run_realtime(device, session, args.fifo, trim_memory_every_s=1.0)  # RSS = what is in use
+        return run_realtime(device, session, fifo_priority(args, config, "camera_fifo_priority"),
+                            trim_memory_every_s=1.0)  # RSS = what is in use
     finally:
         session.close()
 

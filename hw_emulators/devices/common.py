@@ -65,10 +65,19 @@ def device_arguments(prog: str, serial: bool = False) -> argparse.ArgumentParser
                         "rtp run writes and names at start")
     parser.add_argument("--connect", required=True, action="append", help="zenoh endpoint, e.g. tcp/127.0.0.1:7447")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--fifo", type=int, default=None, help="SCHED_FIFO priority for the loop, if permitted")
+    parser.add_argument("--fifo", type=int, default=None, help="SCHED_FIFO priority for the loop, if permitted "
+                        "(default: the config's realtime.fifo_priority, or camera_fifo_priority for the camera)")
     if serial:
         parser.add_argument("--serial", required=True, help="pyserial URL of the velocity link's sending end")
     return parser
+
+
+def fifo_priority(args: argparse.Namespace, config: dict, key: str = "fifo_priority") -> int | None:
+    """``--fifo`` when given, else ``realtime.<key>`` of the config (0: normal scheduling), as the launcher would
+    pass it: a device started by hand runs its loop as one started by ``rtp run``."""
+    if args.fifo is not None:
+        return args.fifo
+    return int(config.get("realtime", {}).get(key, 0)) or None
 
 
 def read_config(path: str) -> dict:

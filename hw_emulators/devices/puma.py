@@ -17,7 +17,7 @@ from collections.abc import Mapping
 
 from hw_emulators.control.camera_motion import plan_camera_motion
 from hw_emulators.control.puma_station import PumaStation, PumaStationConfig
-from hw_emulators.devices.common import device_arguments, read_config, run_realtime
+from hw_emulators.devices.common import device_arguments, fifo_priority, read_config, run_realtime
 from hw_emulators.devices.serial_sender import SerialSender
 from hw_emulators.devices.transport import DeviceSession
 from hw_emulators.lab import LabSetup
@@ -128,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
                           paced=bool(config.get("link", {}).get("paced", True))).start()
     try:
         device = PumaDevice(config, session, sender)
-        return run_realtime(device, session, args.fifo,
+        return run_realtime(device, session, fifo_priority(args, config),
                             peer_stale_s=float(config.get("realtime", {}).get("peer_stale_s", 0.5)))
     finally:
         sender.stop()

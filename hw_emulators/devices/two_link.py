@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from hw_emulators.control.two_link_station import TwoLinkStation, TwoLinkStationConfig
-from hw_emulators.devices.common import device_arguments, read_config, run_realtime
+from hw_emulators.devices.common import device_arguments, fifo_priority, read_config, run_realtime
 from hw_emulators.devices.transport import DeviceSession
 from hw_emulators.lab import LabSetup
 from rt_pipeline.wire import keys
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     config = read_config(args.config)
     session = DeviceSession(tuple(args.connect))
     try:
-        return run_realtime(TwoLinkDevice(config, session), session, args.fifo,
+        return run_realtime(TwoLinkDevice(config, session), session, fifo_priority(args, config),
                             peer_stale_s=float(config.get("realtime", {}).get("peer_stale_s", 0.5)))
     finally:
         session.close()
