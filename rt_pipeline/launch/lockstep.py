@@ -64,8 +64,12 @@ _PLAN_CACHE: dict = {}
 
 
 def run_lockstep(cfg: ExperimentConfig, seed: int = 0, log: list | None = None, recording: Path | None = None,
-                 faults: tuple[Fault, ...] = (), estimator: Estimator | None = None) -> RunResult:
+                 faults: tuple[Fault, ...] = (), estimator: Estimator | None = None,
+                 notices: bool = True) -> RunResult:
     """Every component in one process on a simulated clock: deterministic for a seed.
+
+    ``notices``: the workstation's tracking lines (target found, not found) on stderr; off for studies that run
+    many runs behind a progress bar.
 
     The workstation runs ``estimator`` (default: the config's, ``make_estimator``). With ``recording`` every
     stream goes into that MCAP file (``rt_pipeline.io.recorder``). ``faults`` (default: the config's
@@ -94,7 +98,8 @@ def run_lockstep(cfg: ExperimentConfig, seed: int = 0, log: list | None = None, 
     velocities = LinkVelocities(link, max_abs=(cfg.link.max_speed_mps, cfg.link.max_rate_radps))
     if faults:
         frames, velocities = FaultyFrames(frames, faults, EPOCH_NS), FaultyVelocities(velocities, faults, EPOCH_NS)
-    workstation = Workstation(cfg, estimator, bus, frames, velocities, clock_ns=clock.now_ns)
+    workstation = Workstation(cfg, estimator, bus, frames, velocities, clock_ns=clock.now_ns,
+                              log=None if notices else (lambda _line: None))
     # The run ends with the measured experiment (its last frame) rather than with the robots' post-rolls,
     # which only bring the arms to rest; the listeners go on a little longer to take what is still in flight.
     last_frame_ns = round(cfg.experiment.duration_s * 1e9 + 1e9 / cfg.camera.frame_rate_hz)

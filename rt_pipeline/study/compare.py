@@ -40,7 +40,7 @@ def thesis_kc(out_dir, duration_s: float | None = None) -> tuple[np.ndarray, flo
     cfg = with_duration(load_config("exp1_set1"), duration_s)
     cfg = dataclasses.replace(cfg, observer=dataclasses.replace(cfg.observer, estimator="lmi"))
     path = Path(out_dir) / f"exp1_set1_calibration_seed{CALIBRATION_SEED}.mcap"
-    run_lockstep(cfg, seed=CALIBRATION_SEED, recording=path)
+    run_lockstep(cfg, seed=CALIBRATION_SEED, recording=path, notices=False)
     try:
         return recovered_kc(path)
     finally:
@@ -85,7 +85,7 @@ def compare(sets: list[str], seeds: int, names: tuple[str, ...], out_dir, durati
                 seed = JUDGED_SEED0 + k
                 bar.describe(f"{name} seed {seed}")
                 path = out_dir / f"{name}_seed{seed}.mcap"
-                run_lockstep(cfg, seed=seed, recording=path)
+                run_lockstep(cfg, seed=seed, recording=path, notices=False)
                 rec = read_recording(path, skip=(FRAME_TOPIC,))  # the estimators take the tracked pixels
                 base = analyse(rec)
                 for est in names:

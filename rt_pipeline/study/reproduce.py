@@ -31,7 +31,7 @@ def run_one(cfg: ExperimentConfig, estimator: str, seed: int, out_dir: Path, mod
     cfg = dataclasses.replace(cfg, observer=dataclasses.replace(cfg.observer, estimator=estimator))
     path = out_dir / f"{cfg.experiment.id}_{estimator}_{mode}_seed{seed}.mcap"
     if mode == "lockstep":
-        run_lockstep(cfg, seed=seed, recording=path)
+        run_lockstep(cfg, seed=seed, recording=path, notices=False)
     else:
         run_realtime(cfg, seed=seed, recording=path, status=False)
     summary = analyse(read_recording(path, skip=(FRAME_TOPIC,))).summary()
