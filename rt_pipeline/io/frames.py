@@ -301,8 +301,10 @@ class OpenCVSource(FrameSource):
 
 class FolderSource(FrameSource):
     """Sorted image files in a folder, with optional exposure time stamps from a CSV file: footage, whose frame
-    ``index`` is the file's position in sequence-number order (an unreadable file keeps its place). ``size`` is
-    the first image's, read at open."""
+    ``index`` is its ``seq`` when the timestamps CSV gives one for every file (frames numbered from the
+    footage's start, as ``rtp frames`` writes them: a frame missing from the folder keeps its slot), else the
+    file's position in sequence-number order (an unreadable file keeps its place). ``size`` is the first
+    image's, read at open."""
 
     scheme = "folder"
     live = False
@@ -317,6 +319,7 @@ class FolderSource(FrameSource):
         self._files: list[Path] = []
         self._seq: list[int] = []
         self._t: list[int | None] = []
+        self._index: list[int] = []
         self._next = 0
 
     def _open(self) -> None:
@@ -333,6 +336,7 @@ class FolderSource(FrameSource):
         times: dict[str, tuple[int | None, int | None]] = {}
         if csv_path is not None:
             times = self._read_timestamps(csv_path)
+        numbered = all(times.get(f.name, (None, None))[1] is not None for f in files)
         self._files, self._seq, self._t = [], [], []
         for i, f in enumerate(files):
             t_ns, seq = times.get(f.name, (None, None))
@@ -346,6 +350,7 @@ class FolderSource(FrameSource):
         self._files = [self._files[k] for k in order]
         self._seq = [self._seq[k] for k in order]
         self._t = [self._t[k] for k in order]
+        self._index = list(self._seq) if numbered else list(range(len(files)))
         self._next = 0
         first = cv2.imread(str(self._files[0]), cv2.IMREAD_UNCHANGED)  # its size only: no frame is taken
         self.size = None if first is None else (first.shape[1], first.shape[0])
@@ -384,7 +389,7 @@ class FolderSource(FrameSource):
         return out
 
     def _peek(self) -> tuple[int | None, int | None] | None:
-        return (self._next, self._t[self._next]) if self._next < len(self._files) else None
+        return (self._index[self._next], self._t[self._next]) if self._next < len(self._files) else None
 
     def _skip(self) -> int | None:
         if self._next >= len(self._files):
@@ -402,7 +407,7 @@ class FolderSource(FrameSource):
         if image is None:
             self._last_seq = self._seq[k]  # counted once, as this failed read, not again as a sequence gap
             raise OSError(f"cannot read image {self._files[k]}")
-        return FrameRecord(self._convert(image), self._clock_ns(), self._seq[k], self._t[k], k)
+        return FrameRecord(self._convert(image), self._clock_ns(), self._seq[k], self._t[k], self._index[k])
 
     def _close(self) -> None:
         self._next = 0

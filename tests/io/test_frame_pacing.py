@@ -90,7 +90,7 @@ def test_folder_writer_round_trip_is_lossless_with_its_stamps(tmp_path: Path) ->
     assert src.stamped and not src.live and src.size == (64, 48)
     got = [src.read() for _ in range(4)]
     assert [r.seq for r in got] == seqs and [r.t_exposure_ns for r in got] == stamps
-    assert [r.index for r in got] == [0, 1, 2, 3]
+    assert [r.index for r in got] == seqs  # numbered by its seq: the missing frame 2 keeps its slot
     assert all(np.array_equal(r.image, image) for r, image in zip(got, images, strict=True))
     src.close()
 
@@ -104,3 +104,28 @@ def test_folder_writer_refuses_a_folder_that_holds_images(tmp_path: Path) -> Non
     with FolderWriter(tmp_path) as writer:
         writer.add(np.zeros((4, 4), np.uint8), 0, 0)
     assert (tmp_path / "notes.txt").read_text() == "kept"
+
+
+def test_a_frame_missing_from_exported_footage_keeps_its_slot_at_rate_pacing(tmp_path: Path) -> None:
+    """A real-time recording may lack a frame (the camera fell behind): its footage, numbered by seq, places
+    every later frame where it was exposed, not one period early."""
+    pacing = FramePacing("rate", 30.0)
+    seqs = [0, 1, 2, 4, 5]
+    with FolderWriter(tmp_path / "gap") as writer:
+        for seq in seqs:
+            writer.add(np.full((48, 64), seq, np.uint8), seq * pacing.period_ns, seq)
+    source = open_frame_source(f"folder:{tmp_path / 'gap'}")
+    records = [source.read() for _ in seqs]
+    source.close()
+    assert [r.index for r in records] == seqs
+    assert [pacing.offset_ns(r.index, r.t_exposure_ns) for r in records] == [s * pacing.period_ns for s in seqs]
+
+
+def test_a_folder_without_numbers_is_paced_by_position(tmp_path: Path) -> None:
+    folder = tmp_path / "plain"
+    folder.mkdir()
+    for name in ("b.png", "a.png", "c.png"):
+        cv2.imwrite(str(folder / name), np.zeros((48, 64), np.uint8))
+    source = open_frame_source(f"folder:{folder}")
+    assert [source.read().index for _ in range(3)] == [0, 1, 2]
+    source.close()
