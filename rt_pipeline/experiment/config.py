@@ -256,7 +256,9 @@ class LinkConfig:
                            doc="arrival: place each sample on the workstation's clock from its arrival (no clock "
                                "sync needed); sender: trust sample_time_ns as the workstation's clock")
     baudrate: int = _f(115200, lo=300, hi=4_000_000)
-    paced: bool = _f(True, doc="hold each frame for its wire time at the baud rate (a real cable's latency)")
+    paced: bool = _f(True, doc="the line takes each frame's wire time at the baud rate: the emulated PUMA holds "
+                               "each frame for it (a real cable's latency); with an external sender, true for a "
+                               "UART, false for socket:// or USB CDC-ACM (the arrival clock counts it)")
     max_speed_mps: float = _f(2.0, lo=0.0, hi=100.0, lo_open=True,
                               doc="a velocity frame with |v_c| beyond this is implausible: counted, not used")
     max_rate_radps: float = _f(5.0, lo=0.0, hi=100.0, lo_open=True,

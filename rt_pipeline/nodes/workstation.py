@@ -58,6 +58,7 @@ class WorkstationCounters:
     lost: int = 0
     estimates: int = 0
     velocities: int = 0
+    velocities_out_of_order: int = 0  # samples not after the newest one in time: not used
     stale_frames: int = 0  # frames whose velocity source was stale (flagged)
     stale_episodes: int = 0  # the source went stale after having worked
     recoveries: int = 0  # ... and came back
@@ -106,7 +107,8 @@ class FrameEstimation:
         self._hold = options.on_stale_velocity == "hold"
 
     def add_velocity(self, sample: CameraVelocity) -> None:
-        self.velocity.add(sample.sample_time_ns, (*sample.v_c, *sample.omega))
+        if not self.velocity.add(sample.sample_time_ns, (*sample.v_c, *sample.omega)):
+            self.counters.velocities_out_of_order += 1
         self.counters.velocities += 1
 
     def _velocity_stale(self, t_frame_ns: int) -> bool:
@@ -189,9 +191,10 @@ class Workstation:
         self.frames = frames
         self.velocities = velocities
         self.clock_ns = clock_ns
-        # link.sample_clock "arrival": the sender's stamps placed on this clock (no clock sync with the robot PC)
-        self.arrival_clock = ArrivalClock(wire_time_ns(FRAME_SIZE, cfg.link.baudrate)) \
-            if cfg.link.sample_clock == "arrival" else None
+        # link.sample_clock "arrival": the sender's stamps placed on this clock (no clock sync with the robot PC),
+        # counting a frame's wire time where the line takes it (link.paced)
+        wire_ns = wire_time_ns(FRAME_SIZE, cfg.link.baudrate) if cfg.link.paced else 0
+        self.arrival_clock = ArrivalClock(wire_ns) if cfg.link.sample_clock == "arrival" else None
         self.estimate_pub = bus.publisher(keys.ESTIMATE)
         self.velocity_pub = bus.publisher(keys.WORKSTATION_VELOCITY)
         # (t, pixel, x_hat, position, quality, status) of the newest frames (all of a run of an hour or less)

@@ -13,8 +13,16 @@ so each sample bounds the offset from above, theta <= a_k - w - t_k, and the low
 
 is off by the smallest transport delay seen, not by a typical one (the lowest-delay filter of NTP and of PTP
 servos). A sample is placed at t_k + theta_hat. The window (``window`` samples, 10 s at 30 Hz by default) lets
-the estimate follow the drift of two free-running crystals (tens of ppm: under 1 ms in 10 s); a bound more than
-``reset_ns`` above the estimate (a sender restarted with another clock) starts the estimate again from it.
+the estimate follow the drift of two free-running crystals (tens of ppm: under 1 ms in 10 s). A sender whose
+clock jumps back (restarted on another clock) gives bounds that stay above the estimate: once ``reset_after``
+bounds in a row (1 s at 30 Hz) are more than ``reset_ns`` above it, the estimate starts again from the newest.
+A receiver that stalled for a while reads a backlog whose first bounds are high too, but only for as long as
+the stall lasted, so those samples keep the estimate and are placed where they belong. A clock that jumps
+forward lowers the bounds and is taken at once.
+
+``wire_ns`` must be a time the line really takes (a UART at its baud rate, or an emulated line paced so); on a
+line that delivers faster (a socket, USB CDC-ACM, an unpaced pseudo-terminal) pass 0, or samples are placed up
+to ``wire_ns`` early.
 
 ``ArrivalClock`` is built once and ``place()``d per sample; it keeps a fixed-size deque and allocates nothing
 else per sample.
@@ -26,8 +34,10 @@ from collections import deque
 
 #: samples whose bounds are kept: 10 s of a 30 Hz stream
 DEFAULT_WINDOW = 300
-#: a bound this far above the estimate means the sender's clock jumped: start again
+#: bounds this far above the estimate ...
 DEFAULT_RESET_NS = 1_000_000_000
+#: ... this many in a row (1 s at 30 Hz) mean the sender's clock jumped back: start again
+DEFAULT_RESET_AFTER = 30
 
 
 class ArrivalClock:
@@ -37,13 +47,16 @@ class ArrivalClock:
     the current estimate theta_hat (None before the first sample); ``resets`` counts clock jumps.
     """
 
-    def __init__(self, wire_ns: int, window: int = DEFAULT_WINDOW, reset_ns: int = DEFAULT_RESET_NS) -> None:
-        if window < 1:
-            raise ValueError(f"window must be at least 1 sample, got {window}")
+    def __init__(self, wire_ns: int, window: int = DEFAULT_WINDOW, reset_ns: int = DEFAULT_RESET_NS,
+                 reset_after: int = DEFAULT_RESET_AFTER) -> None:
+        if window < 1 or reset_after < 1:
+            raise ValueError(f"window and reset_after must be at least 1 sample, got {window}, {reset_after}")
         self.wire_ns = int(wire_ns)
         self.window = int(window)
         self.reset_ns = int(reset_ns)
+        self.reset_after = int(reset_after)
         self.resets = 0
+        self._high = 0  # bounds in a row more than reset_ns above the estimate
         self._index = 0
         self._minima: deque[tuple[int, int]] = deque()  # (index, bound), bounds increasing: a monotonic queue
 
@@ -54,9 +67,11 @@ class ArrivalClock:
     def place(self, sample_time_ns: int, arrival_ns: int) -> int:
         bound = arrival_ns - self.wire_ns - sample_time_ns
         minima = self._minima
-        if minima and bound - minima[0][1] > self.reset_ns:
+        self._high = self._high + 1 if minima and bound - minima[0][1] > self.reset_ns else 0
+        if self._high >= self.reset_after:
             minima.clear()
             self.resets += 1
+            self._high = 0
         while minima and minima[-1][1] >= bound:
             minima.pop()
         minima.append((self._index, bound))

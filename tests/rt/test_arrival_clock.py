@@ -53,10 +53,27 @@ def test_a_sender_restarted_on_another_clock_is_followed() -> None:
     ahead = [clock.place(ts, a) - t for ts, a, t in stream(-5_000_000_000, 100, rng)]  # now 5 s ahead: lower
     assert abs(clock.offset_ns + 5_000_000_000) < 5_000_000 and all(abs(e) < 5_000_000 for e in ahead)
     assert clock.resets == 0  # a lower bound is taken at once, no reset needed
-    behind = [clock.place(ts, a) - t for ts, a, t in stream(7_000_000_000, 50, rng)]  # 7 s behind: higher
-    assert clock.resets == 1 and all(abs(e) < 5_000_000 for e in behind)
+    behind = [clock.place(ts, a) - t for ts, a, t in stream(7_000_000_000, 60, rng)]  # 7 s behind: higher
+    assert clock.resets == 1  # after 30 bounds in a row above the estimate (1 s)
+    assert all(abs(e) < 5_000_000 for e in behind[30:])
+
+
+def test_a_receiver_that_stalled_places_its_backlog_where_it_belongs() -> None:
+    """1.2 s without reading, then 36 samples at once: their bounds are high only as long as the stall lasted,
+    so the estimate stays and every sample keeps its own time (none collapses onto another)."""
+    rng = random.Random(5)
+    clock = ArrivalClock(WIRE_NS)
+    samples = list(stream(0, 200, rng))
+    stall_from, stall_to = samples[100][1], samples[100][1] + 1_200_000_000
+    placed = []
+    for ts, a, t in samples:
+        arrival = stall_to if stall_from <= a < stall_to else a
+        placed.append(clock.place(ts, arrival) - t)
+    assert clock.resets == 0 and all(abs(e) < 5_000_000 for e in placed[30:])
 
 
 def test_bad_window_is_refused() -> None:
     with pytest.raises(ValueError, match="window"):
         ArrivalClock(WIRE_NS, window=0)
+    with pytest.raises(ValueError, match="reset_after"):
+        ArrivalClock(WIRE_NS, reset_after=0)
