@@ -649,6 +649,8 @@ def _cross_check(cfg: ExperimentConfig, origin: dict[str, str]) -> None:
         problem = _intrinsics_problem(getattr(cam, name))
         if problem:
             fail(f"camera.{name}", problem)
+    if cfg.tracker.window_px % 2 == 0:
+        fail("tracker.window_px", f"{cfg.tracker.window_px} px must be odd (a KLT window has a centre pixel)")
     if cfg.tracker.window_px >= min(cam.width_px, cam.height_px):
         fail("tracker.window_px", f"{cfg.tracker.window_px} px is not smaller than the image "
                                   f"({cam.width_px} x {cam.height_px} px)")
@@ -721,9 +723,11 @@ def _cross_check(cfg: ExperimentConfig, origin: dict[str, str]) -> None:
 
 
 def _inner_port(url: str) -> str:
-    """The port a URL opens: faulty://INNER?OPTIONS unwrapped, a path resolved through its symlinks."""
-    while url.startswith("faulty://"):
-        url = url[len("faulty://"):].rpartition("?")[0] or url[len("faulty://"):]
+    """The port a URL opens: faulty://INNER?OPTIONS and spy://INNER?OPTIONS unwrapped, a path resolved through
+    its symlinks."""
+    while url.startswith(("faulty://", "spy://")):
+        inner = url.partition("://")[2]
+        url = inner.rpartition("?")[0] or inner
     if "://" in url:
         return url
     try:
@@ -741,6 +745,10 @@ def _check_link(cfg: ExperimentConfig, fail: typing.Callable[[str, str], None]) 
         if _inner_port(getattr(link, key)).startswith("loop://"):
             fail(f"link.{key}", "loop:// is a loopback inside one process; the PUMA and the workstation are two "
                                 "processes: use 'pty' (a pseudo-terminal pair) or the two ends of a cable")
+    if link.puma_url == "pty":
+        fail("link.puma_url", "'pty' is for link.url (the launcher then makes both ends); puma_url names a port")
+    if link.inject and not emulated_puma:
+        fail("link.inject", "injects faults on the emulated PUMA's end, but devices.puma = 'external' starts none")
     if link.url == "pty":
         if link.puma_url:
             fail("link.puma_url", f"{link.puma_url!r} is set but link.url = 'pty' makes both ends (a pseudo-terminal "

@@ -207,7 +207,7 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
 def resolve_hub(endpoint: str) -> str:
     """``tcp/HOST:PORT`` as given, or with a free port on HOST in place of port 0."""
     host, _, port = endpoint.removeprefix("tcp/").rpartition(":")
-    return endpoint if port != "0" else f"tcp/{host}:{free_tcp_port(host)}"
+    return endpoint if int(port) != 0 else f"tcp/{host}:{free_tcp_port(host)}"
 
 
 def _publish_pattern(hub: str, key_expr: str, rate_hz: float, count: int) -> int:

@@ -279,16 +279,22 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument("--timeout-s", type=float, default=10.0,
                    help="stop after this long without a sample (default: 10)")
     m.add_argument("--quiet", action="store_true", help="only the counters at the end")
+    m.add_argument("--max-speed", type=float, default=2.0,
+                   help="|v_c| component beyond this (m/s) is out of range, as link.max_speed_mps (default: 2)")
+    m.add_argument("--max-rate", type=float, default=5.0,
+                   help="|omega| component beyond this (rad/s) is out of range, as link.max_rate_radps (default: 5)")
     args = parser.parse_args(argv)
     if args.command == "monitor":
-        return _monitor(args.url, args.baud, args.count, args.timeout_s, args.quiet)
+        return _monitor(args.url, args.baud, args.count, args.timeout_s, args.quiet, (args.max_speed, args.max_rate))
     return _serve_pty_pair(args.link_a, args.link_b, args.fifo)
 
 
-def _monitor(url: str, baudrate: int, count: int, timeout_s: float, quiet: bool) -> int:
-    """Exit 0 when samples arrived and no frame was rejected, 1 otherwise (the counters say why)."""
-    reader = SerialReader(url, baudrate=baudrate).start()
-    got, first_ns = 0, None
+def _monitor(url: str, baudrate: int, count: int, timeout_s: float, quiet: bool,
+             max_abs: tuple[float, float]) -> int:
+    """Exit 0 when samples arrived and no frame was rejected, 1 otherwise (the counters say why). A partial frame
+    before the first good one (the monitor joined a stream mid-frame) is reported, not held against the sender."""
+    reader = SerialReader(url, baudrate=baudrate, max_abs=max_abs).start()
+    got, first_ns, joined_mid_frame = 0, None, 0
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
@@ -300,6 +306,7 @@ def _monitor(url: str, baudrate: int, count: int, timeout_s: float, quiet: bool)
             got += 1
             if first_ns is None:
                 first_ns = received - sample.sample_time_ns
+                joined_mid_frame = reader.decoder.framing_errors
             if not quiet:
                 v, w = sample.v_c, sample.omega
                 lag = received - sample.sample_time_ns - first_ns
@@ -312,8 +319,8 @@ def _monitor(url: str, baudrate: int, count: int, timeout_s: float, quiet: bool)
         reader.stop()
     counters = reader.decoder.counters()
     rejected = sum(counters[k] for k in ("crc_errors", "framing_errors", "non_finite", "out_of_range", "duplicates",
-                                         "reordered"))
-    print(json.dumps({"url": url, "samples": got, **counters,
+                                         "reordered")) - joined_mid_frame
+    print(json.dumps({"url": url, "samples": got, **counters, "joined_mid_frame": joined_mid_frame,
                       **({"port_error": reader.last_error} if reader.last_error else {})}), flush=True)
     return 0 if got and not rejected else 1
 

@@ -190,7 +190,10 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
     recording = Path(recording) if recording is not None else Path("out") / f"{cfg.experiment.id}_realtime.mcap"
     run_dir = recording.with_suffix("")
     run_dir.mkdir(parents=True, exist_ok=True)
-    hub = resolve_hub(cfg.bus.hub)
+    try:
+        hub = resolve_hub(cfg.bus.hub)
+    except OSError as exc:  # a host that is not this machine's, or does not resolve
+        raise LaunchError(f"cannot listen on bus.hub {cfg.bus.hub!r}: {exc}") from None
     cfg = dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, hub=hub))  # the run's config names its hub
     resolved = run_dir / "config.json"
     resolved.write_text(json.dumps(cfg.to_dict()))

@@ -248,6 +248,9 @@ class SourceFrames:
         self._items: collections.deque[FrameRecord] = collections.deque()
         self._cv = threading.Condition()
         self._stop = threading.Event()
+        self._handover = threading.Lock()  # who closes the source: close(), or a reader still inside a read
+        self._reader_done = False
+        self._reader_closes = False
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
         self._first = True
@@ -296,6 +299,11 @@ class SourceFrames:
                     self._put(item)
         except BaseException as exc:  # raised in the consumer's thread by poll()
             self._error = exc
+        finally:
+            with self._handover:
+                self._reader_done = True
+                if self._reader_closes:  # close() gave up waiting for this read: the source is ours to close
+                    self.source.close()
         with self._cv:
             self._cv.notify_all()
 
@@ -366,10 +374,16 @@ class SourceFrames:
         return out
 
     def close(self) -> None:
+        """Stop the reader and close the source; a read still under way after 1 s (a blocking driver) closes it
+        itself when it returns, never the source under its feet."""
         self._stop.set()
         if self._thread is not None:
-            self._thread.join(timeout=1.0)
             atexit.unregister(self.close)
+            self._thread.join(timeout=1.0)
+            with self._handover:
+                if not self._reader_done:
+                    self._reader_closes = True
+                    return
         self.source.close()
 
 

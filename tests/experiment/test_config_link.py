@@ -91,3 +91,24 @@ def test_rtp_run_exits_2_in_one_line_on_a_shared_port(tmp_path, capsys) -> None:
     assert main(["run", str(path), "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "link.puma_url" in err[0]
+
+
+def test_an_even_klt_window_is_refused_at_load(tmp_path) -> None:
+    refused(child(tmp_path, "[tracker]\nwindow_px = 20"), "tracker.window_px", "odd")
+
+
+def test_port_zero_in_any_spelling_picks_a_free_port() -> None:
+    from rt_pipeline.io.bus import resolve_hub
+
+    for hub in ("tcp/127.0.0.1:0", "tcp/127.0.0.1:00"):
+        host, _, port = resolve_hub(hub).rpartition(":")
+        assert host == "tcp/127.0.0.1" and int(port) > 0
+    assert resolve_hub("tcp/127.0.0.1:7447") == "tcp/127.0.0.1:7447"
+
+
+def test_what_only_the_emulated_pumas_end_can_take_is_refused_elsewhere(tmp_path) -> None:
+    refused(child(tmp_path, '[link]\nurl = "/dev/ttyUSB0"\npuma_url = "pty"'), "link.puma_url", "link.url")
+    refused(child(tmp_path, '[devices]\npuma = "external"\n[link]\nurl = "/dev/ttyUSB0"\ninject = "drop=0.1"'),
+            "link.inject", "external")
+    refused(child(tmp_path, '[link]\nurl = "/dev/ttyUSB0"\npuma_url = "spy:///dev/ttyUSB0?file=x.txt"'),
+            "link.puma_url", "same port")

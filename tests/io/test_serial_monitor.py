@@ -65,3 +65,23 @@ def test_the_monitor_says_so_when_nothing_arrives(tmp_path: Path) -> None:
     finally:
         end(cable)
     assert monitor.returncode == 1 and json.loads(out.strip().splitlines()[-1])["samples"] == 0
+
+
+@pytest.mark.timeout(90)
+def test_the_monitor_applies_the_workstations_limits(tmp_path: Path) -> None:
+    """3 m/s is beyond link.max_speed_mps (2 m/s): the workstation would drop it, so the monitor says so."""
+    cable = start(["-m", "rt_pipeline.io.serial_link", "pty-pair"])
+    monitor = sender = None
+    try:
+        ends = json.loads(cable.stdout.readline())
+        monitor = start(["-m", "rt_pipeline.io.serial_link", "monitor", ends["b"], "--timeout-s", "2", "--quiet"])
+        sender = start(["examples/velocity_sender.py", "--port", ends["a"], "--twist", "3", "0", "0", "0", "0", "0",
+                        "--count", "10"])
+        out, _ = monitor.communicate(timeout=60)
+    finally:
+        for proc in (sender, monitor, cable):
+            if proc is not None:
+                end(proc)
+    counters = json.loads(out.strip().splitlines()[-1])
+    # (frames sent before the monitor had opened its port are flushed by the open: not all 10 reach it)
+    assert monitor.returncode == 1 and counters["samples"] == 0 and counters["out_of_range"] >= 3

@@ -10,6 +10,7 @@ no wall time; the ones marked realtime measure pacing on the real clock."""
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
 from pathlib import Path
 
@@ -326,3 +327,38 @@ def test_timestamps_pacing_on_the_real_clock(tmp_path: Path) -> None:
     receive_ms = (np.array([r.receive_ns for r in got]) - t0) / 1e6
     late_ms = receive_ms - np.arange(12) * 50.0
     assert late_ms.min() >= 0.0 and np.median(late_ms) < 10.0, late_ms
+
+
+class StuckCamera(Camera):
+    """A live source whose second read blocks in its driver for ``stuck_s``, and that records being closed."""
+
+    def __init__(self, clock: SimClock, stuck_s: float) -> None:
+        super().__init__(10, clock)
+        self.stuck_s, self.in_read, self.closed_during_read, self.closed = stuck_s, threading.Event(), False, False
+
+    def _read(self, timeout_s: float | None) -> FrameRecord | None:
+        if self.k == 1:
+            self.in_read.set()
+            time.sleep(self.stuck_s)
+            self.in_read.clear()
+        return super()._read(timeout_s)
+
+    def _close(self) -> None:
+        self.closed_during_read = self.in_read.is_set()
+        self.closed = True
+
+
+def test_close_never_closes_the_source_under_a_read_in_progress() -> None:
+    clock = SimClock(T0)
+    source = StuckCamera(clock, stuck_s=1.6).open()
+    frames = SourceFrames(source, FrameFit(source.url, W, H), None, clock=clock)
+    frames.start(T0)
+    assert source.in_read.wait(5.0)
+    started = time.monotonic()
+    frames.close()
+    assert time.monotonic() - started < 1.5  # it does not wait for the driver
+    assert not source.closed  # ... and leaves the source to the reader
+    deadline = time.monotonic() + 5.0
+    while not source.closed and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert source.closed and not source.closed_during_read
