@@ -59,6 +59,7 @@ class WorkstationCounters:
     estimates: int = 0
     velocities: int = 0
     velocities_out_of_order: int = 0  # samples not after the newest one in time: not used
+    velocities_off_clock: int = 0  # samples the arrival clock could not place (stamped far off): not used
     stale_frames: int = 0  # frames whose velocity source was stale (flagged)
     stale_episodes: int = 0  # the source went stale after having worked
     recoveries: int = 0  # ... and came back
@@ -204,8 +205,11 @@ class Workstation:
         for sample, received in self.velocities.poll():
             self.counters.serial_us.append((received - sample.sample_time_ns) / 1e3)  # the sender's stamp
             if self.arrival_clock is not None:
-                sample = dataclasses.replace(sample, sample_time_ns=self.arrival_clock.place(
-                    sample.sample_time_ns, received))
+                placed = self.arrival_clock.place(sample.sample_time_ns, received)
+                if placed is None:  # stamped far off the stream's clock: a stray frame, not used
+                    self.counters.velocities_off_clock += 1
+                    continue
+                sample = dataclasses.replace(sample, sample_time_ns=placed)
             self.estimation.add_velocity(sample)
             self.velocity_pub.put(sample.encode())
         self._pending.extend(self.frames.poll())

@@ -13,12 +13,15 @@ so each sample bounds the offset from above, theta <= a_k - w - t_k, and the low
 
 is off by the smallest transport delay seen, not by a typical one (the lowest-delay filter of NTP and of PTP
 servos). A sample is placed at t_k + theta_hat. The window (``window`` samples, 10 s at 30 Hz by default) lets
-the estimate follow the drift of two free-running crystals (tens of ppm: under 1 ms in 10 s). A sender whose
-clock jumps back (restarted on another clock) gives bounds that stay above the estimate: once ``reset_after``
-bounds in a row (1 s at 30 Hz) are more than ``reset_ns`` above it, the estimate starts again from the newest.
-A receiver that stalled for a while reads a backlog whose first bounds are high too, but only for as long as
-the stall lasted, so those samples keep the estimate and are placed where they belong. A clock that jumps
-forward lowers the bounds and is taken at once.
+the estimate follow the drift of two free-running crystals (tens of ppm: under 1 ms in 10 s).
+
+A bound more than ``reset_ns`` away from the estimate, above or below, is an outlier: its sample is not
+placed (``place`` returns None) and counted in ``outliers``. That is a stray or forged frame stamped far off (one
+stamped an hour ahead would otherwise pull the estimate an hour down and make every later sample an hour
+early), or the head of a backlog read after the receiver stalled for longer than ``reset_ns`` (a shorter stall
+keeps the estimate, and its backlog is placed where it belongs). ``reset_after`` outliers in a row (1 s at
+30 Hz) are a sender whose clock jumped (restarted on another clock, or stepped): the estimate starts again from
+the newest, and ``resets`` counts it.
 
 ``wire_ns`` must be a time the line really takes (a UART at its baud rate, or an emulated line paced so); on a
 line that delivers faster (a socket, USB CDC-ACM, an unpaced pseudo-terminal) pass 0, or samples are placed up
@@ -34,9 +37,9 @@ from collections import deque
 
 #: samples whose bounds are kept: 10 s of a 30 Hz stream
 DEFAULT_WINDOW = 300
-#: bounds this far above the estimate ...
+#: a bound this far from the estimate is an outlier ...
 DEFAULT_RESET_NS = 1_000_000_000
-#: ... this many in a row (1 s at 30 Hz) mean the sender's clock jumped back: start again
+#: ... and this many in a row (1 s at 30 Hz) mean the sender's clock jumped: start again
 DEFAULT_RESET_AFTER = 30
 
 
@@ -44,7 +47,8 @@ class ArrivalClock:
     """``place(sample_time_ns, arrival_ns) -> placed_ns`` on the receiver's clock (module docstring).
 
     ``wire_ns``: a frame's wire time (``velocity_frame.wire_time_ns(FRAME_SIZE, baudrate)``). ``offset_ns`` is
-    the current estimate theta_hat (None before the first sample); ``resets`` counts clock jumps.
+    the current estimate theta_hat (None before the first sample); ``outliers`` counts samples not placed,
+    ``resets`` clock jumps.
     """
 
     def __init__(self, wire_ns: int, window: int = DEFAULT_WINDOW, reset_ns: int = DEFAULT_RESET_NS,
@@ -56,7 +60,8 @@ class ArrivalClock:
         self.reset_ns = int(reset_ns)
         self.reset_after = int(reset_after)
         self.resets = 0
-        self._high = 0  # bounds in a row more than reset_ns above the estimate
+        self.outliers = 0
+        self._outlying = 0  # outliers in a row
         self._index = 0
         self._minima: deque[tuple[int, int]] = deque()  # (index, bound), bounds increasing: a monotonic queue
 
@@ -64,14 +69,17 @@ class ArrivalClock:
     def offset_ns(self) -> int | None:
         return self._minima[0][1] if self._minima else None
 
-    def place(self, sample_time_ns: int, arrival_ns: int) -> int:
+    def place(self, sample_time_ns: int, arrival_ns: int) -> int | None:
         bound = arrival_ns - self.wire_ns - sample_time_ns
         minima = self._minima
-        self._high = self._high + 1 if minima and bound - minima[0][1] > self.reset_ns else 0
-        if self._high >= self.reset_after:
-            minima.clear()
+        if minima and abs(bound - minima[0][1]) > self.reset_ns:
+            self._outlying += 1
+            if self._outlying < self.reset_after:
+                self.outliers += 1
+                return None
+            minima.clear()  # reset_after outliers in a row: the sender's clock jumped
             self.resets += 1
-            self._high = 0
+        self._outlying = 0
         while minima and minima[-1][1] >= bound:
             minima.pop()
         minima.append((self._index, bound))

@@ -45,31 +45,49 @@ def test_the_estimate_follows_a_drifting_sender_clock() -> None:
     assert max(abs(e) for e in late) < 1_000_000  # 50 ppm over 10 min is 30 ms; the window keeps it under 1 ms
 
 
-def test_a_sender_restarted_on_another_clock_is_followed() -> None:
+def placed_errors(clock: ArrivalClock, samples) -> list[int | None]:
+    out = []
+    for ts, a, t in samples:
+        placed = clock.place(ts, a)
+        out.append(None if placed is None else placed - t)
+    return out
+
+
+@pytest.mark.parametrize("jump_ns", [-5_000_000_000, 7_000_000_000])
+def test_a_sender_restarted_on_another_clock_is_followed_after_a_second(jump_ns: int) -> None:
     rng = random.Random(3)
     clock = ArrivalClock(WIRE_NS)
-    for ts, a, _ in stream(0, 100, rng):
-        clock.place(ts, a)
-    ahead = [clock.place(ts, a) - t for ts, a, t in stream(-5_000_000_000, 100, rng)]  # now 5 s ahead: lower
-    assert abs(clock.offset_ns + 5_000_000_000) < 5_000_000 and all(abs(e) < 5_000_000 for e in ahead)
-    assert clock.resets == 0  # a lower bound is taken at once, no reset needed
-    behind = [clock.place(ts, a) - t for ts, a, t in stream(7_000_000_000, 60, rng)]  # 7 s behind: higher
-    assert clock.resets == 1  # after 30 bounds in a row above the estimate (1 s)
-    assert all(abs(e) < 5_000_000 for e in behind[30:])
+    assert None not in placed_errors(clock, stream(0, 100, rng))
+    after = placed_errors(clock, stream(jump_ns, 100, rng))
+    assert after[:29] == [None] * 29 and clock.outliers == 29 and clock.resets == 1  # 1 s of samples not placed
+    assert all(e is not None and abs(e) < 5_000_000 for e in after[30:])
 
 
-def test_a_receiver_that_stalled_places_its_backlog_where_it_belongs() -> None:
-    """1.2 s without reading, then 36 samples at once: their bounds are high only as long as the stall lasted,
-    so the estimate stays and every sample keeps its own time (none collapses onto another)."""
+def test_one_sample_stamped_an_hour_off_is_dropped_and_changes_nothing() -> None:
+    rng = random.Random(4)
+    clock = ArrivalClock(WIRE_NS)
+    samples = list(stream(0, 200, rng))
+    ts, a, t = samples[100]
+    samples[100] = (ts + 3_600_000_000_000, a, t)  # a stray or forged frame
+    errors = placed_errors(clock, samples)
+    assert errors[100] is None and clock.outliers == 1 and clock.resets == 0
+    assert all(e is not None and abs(e) < 5_000_000 for k, e in enumerate(errors) if k >= 30 and k != 100)
+
+
+@pytest.mark.parametrize(("stall_s", "dropped"), [(0.8, (0, 0)), (1.5, (13, 18))])
+def test_a_receiver_that_stalled_places_its_backlog_where_it_belongs(stall_s: float, dropped: tuple) -> None:
+    """Nothing read for a while, then the backlog at once: its bounds are high only as long as the stall lasted.
+    Under reset_ns every sample keeps its own time (none collapses onto another); beyond it the head of the
+    backlog is counted as outliers, and the rest placed right."""
     rng = random.Random(5)
     clock = ArrivalClock(WIRE_NS)
     samples = list(stream(0, 200, rng))
-    stall_from, stall_to = samples[100][1], samples[100][1] + 1_200_000_000
-    placed = []
-    for ts, a, t in samples:
-        arrival = stall_to if stall_from <= a < stall_to else a
-        placed.append(clock.place(ts, arrival) - t)
-    assert clock.resets == 0 and all(abs(e) < 5_000_000 for e in placed[30:])
+    stall_from = samples[100][1]
+    stall_to = stall_from + round(stall_s * 1e9)
+    late = [(ts, stall_to if stall_from <= a < stall_to else a, t) for ts, a, t in samples]
+    errors = placed_errors(clock, late)
+    assert clock.resets == 0 and dropped[0] <= clock.outliers <= dropped[1]  # those over 1 s late: about 0.5 s
+    assert all(abs(e) < 5_000_000 for k, e in enumerate(errors) if k >= 30 and e is not None)
 
 
 def test_bad_window_is_refused() -> None:

@@ -469,8 +469,9 @@ def test_the_arrival_clock_places_samples_as_documented() -> None:
     """The *Time base* formula, implemented from the text, against the workstation's ArrivalClock."""
     text = prose(SECTIONS["Time base"])
     window = int(re.search(r"min over the last (\d+) samples", text).group(1))
-    match = re.search(r"(\d+) terms in a row each more than ([\d.]+) s above the current minimum", text)
-    reset_after, reset_ns = int(match.group(1)), round(float(match.group(2)) * 1e9)
+    reset_ns = round(float(re.search(r"A term more than ([\d.]+) s away from the current minimum", text).group(1))
+                     * 1e9)
+    reset_after = int(re.search(r"(\d+) outliers in a row", text).group(1))
     w = wire_time_ns(68, 115200)
     assert f"{w / 1e6:.2f} ms at 115200" in text and FRAME_SIZE == 68
     clock = ArrivalClock(w)
@@ -487,13 +488,18 @@ def test_the_arrival_clock_places_samples_as_documented() -> None:
         a = t + offset + w + rng.choice([0, rng.randrange(50_000), rng.randrange(5_000_000)])
         bound = a - w - t
         live = [b for i, b in history if i > k - 1 - window]
-        high = high + 1 if live and bound - min(live) > reset_ns else 0
-        if high == reset_after:
-            history, high = [], 0
-        history.append((k, bound))
-        expected = t + min(b for i, b in history if i > k - window)
+        expected = None
+        if live and abs(bound - min(live)) > reset_ns:
+            high += 1
+            if high == reset_after:
+                history, high = [], 0
+        else:
+            high = 0
+        if high == 0:
+            history.append((k, bound))
+            expected = t + min(b for i, b in history if i > k - window)
         assert clock.place(t, a) == expected, k
-    assert clock.resets == 1
+    assert clock.resets == 1 and clock.outliers == reset_after - 1
 
 
 # -- the example sender, through a real pseudo-terminal pair -----------------------------------------------------
