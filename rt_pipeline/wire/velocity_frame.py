@@ -32,8 +32,12 @@ MAX_ENCODED_SIZE = PAYLOAD_SIZE + PAYLOAD_SIZE // 254 + 2  # COBS overhead + one
 DELIMITER = b"\x00"
 FRAME_SIZE = PAYLOAD_SIZE + PAYLOAD_SIZE // 254 + 3  # on the wire: both delimiters, 68 bytes
 SEQ_MODULUS = 1 << 32
+#: the longest run of lost sequence numbers taken as a gap (100 s at 30 Hz); a longer step forward is a jump
+MAX_SEQ_GAP = 3000
+#: frames in a row, consecutive among themselves, that make a jump a new start of the sender (a restart)
+RESYNC_RUN = 3
 COUNTER_NAMES = ("frames_ok", "crc_errors", "framing_errors", "sequence_gaps", "duplicates", "reordered",
-                 "non_finite", "out_of_range", "bytes_in")
+                 "sequence_jumps", "resyncs", "non_finite", "out_of_range", "bytes_in")
 
 
 def cobs_encode(data: bytes) -> bytes:
@@ -91,7 +95,10 @@ class Decoder:
 
     Counters (attributes): frames_ok, crc_errors, framing_errors (bad COBS, wrong length or version, or an
     over-long run without a delimiter), sequence_gaps (number of sequence numbers skipped), duplicates
-    (the same sequence number again), reordered (older than the last one; dropped), non_finite (a valid frame
+    (the same sequence number again), reordered (older than the last one; dropped), sequence_jumps (more than
+    ``MAX_SEQ_GAP`` ahead of the last one: a stray or forged frame; dropped), resyncs (``RESYNC_RUN`` frames in a
+    row, consecutive among themselves, that are older or jumped: a sender that restarted; the sequence starts
+    again from the last of them, which is accepted), non_finite (a valid frame
     carrying NaN or Inf; dropped), out_of_range (a valid, finite frame with a component of v_c beyond
     ``max_abs`` m/s or of omega beyond ``max_abs_omega`` rad/s (default: ``max_abs``); dropped; off unless
     ``max_abs`` is given), bytes_in. The buffer never holds more than ``max_frame`` bytes: an over-long run is
@@ -107,12 +114,16 @@ class Decoder:
         self._buffer = bytearray()
         self._overflowing = False
         self._last_seq: int | None = None
+        self._run_last: int | None = None  # the newest of the frames in a row that did not follow the sequence
+        self._run = 0
         self.frames_ok = 0
         self.crc_errors = 0
         self.framing_errors = 0
         self.sequence_gaps = 0
         self.duplicates = 0
         self.reordered = 0
+        self.sequence_jumps = 0
+        self.resyncs = 0
         self.non_finite = 0
         self.out_of_range = 0
         self.bytes_in = 0
@@ -198,9 +209,19 @@ class Decoder:
         if step == 0:
             self.duplicates += 1
             return False
+        if step <= MAX_SEQ_GAP:
+            self.sequence_gaps += step - 1
+            self._last_seq, self._run = seq, 0
+            return True
+        # older than the last, or too far ahead: one stray frame, or the first of a sender that started again
+        self._run = self._run + 1 if self._run and seq == (self._run_last + 1) % SEQ_MODULUS else 1
+        self._run_last = seq
+        if self._run >= RESYNC_RUN:
+            self.resyncs += 1
+            self._last_seq, self._run = seq, 0
+            return True
         if step >= SEQ_MODULUS // 2:
             self.reordered += 1
-            return False
-        self.sequence_gaps += step - 1
-        self._last_seq = seq
-        return True
+        else:
+            self.sequence_jumps += 1
+        return False

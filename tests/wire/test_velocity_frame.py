@@ -161,3 +161,30 @@ def test_wrong_version_is_a_framing_error(version: int) -> None:
     decoder = Decoder()
     assert decoder.feed(frame) == []
     assert decoder.framing_errors == 1
+
+
+def frames(seqs) -> bytes:
+    return b"".join(encode(CameraVelocity(s % 2**32, 1_000 + k, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+                    for k, s in enumerate(seqs))
+
+
+def test_a_sender_that_restarts_is_followed_after_three_frames() -> None:
+    decoder = Decoder()
+    got = decoder.feed(frames(list(range(9000)) + list(range(50))))  # it restarted at 0 after 9000 frames
+    assert [g.seq for g in got] == list(range(9000)) + list(range(2, 50))
+    assert decoder.resyncs == 1 and decoder.reordered == 2 and decoder.sequence_gaps == 0
+
+
+def test_one_stray_frame_far_ahead_is_dropped_and_changes_nothing() -> None:
+    decoder = Decoder()
+    got = decoder.feed(frames([0, 1, 2, 2**30, 3, 4, 5]))
+    assert [g.seq for g in got] == [0, 1, 2, 3, 4, 5]
+    assert decoder.sequence_jumps == 1 and decoder.reordered == decoder.resyncs == 0
+
+
+def test_a_stray_frame_a_little_ahead_costs_two_genuine_ones() -> None:
+    """Within MAX_SEQ_GAP it is taken as a gap; the genuine stream, now behind, is taken back after three."""
+    decoder = Decoder()
+    got = decoder.feed(frames([0, 1, 2, 100, 3, 4, 5, 6]))
+    assert [g.seq for g in got] == [0, 1, 2, 100, 5, 6]
+    assert decoder.reordered == 2 and decoder.resyncs == 1
