@@ -70,7 +70,7 @@ Matrix = tuple[tuple[float, ...], ...]
 
 @dataclass(frozen=True, kw_only=True)
 class ExperimentInfo:
-    id: str = _f(doc="set name, e.g. exp1_set1")
+    id: str = _f(doc="set name, e.g. exp1_set1: letters, digits, '_', '-' and '.' (it names the run's files)")
     title: str = _f("")
     thesis_section: str = _f("")
     object: str = _f("static", choices=("static", "moving"))
@@ -627,6 +627,9 @@ def _cross_check(cfg: ExperimentConfig, origin: dict[str, str]) -> None:
     except ValueError as exc:
         fail("faults.schedule", str(exc))
     e, cam, o = cfg.experiment, cfg.camera, cfg.observer
+    if not _FILE_NAME.fullmatch(e.id) or set(e.id) == {"."}:
+        fail("experiment.id", f"{e.id!r} names the run's files (RECORDING = OUT/<id>_<mode>_seed<N>.mcap): at most 64 "
+                              "letters, digits, '_', '-' or '.', starting with a letter or digit")
     # a file's rule: a config made by code (origin empty: config_from_dict) may be a run shortened on purpose
     # (--duration, a test) that ends before it settles; its RMS is then n/a
     if origin and not e.settle_s < e.duration_s:
@@ -779,6 +782,7 @@ def _check_bus(cfg: ExperimentConfig, fail: typing.Callable[[str, str], None]) -
                                      f"{getattr(cfg.devices, device)!r}): the launcher starts it itself")
 
 
+_FILE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
 _MODULE_NAME = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
 
 

@@ -112,3 +112,9 @@ def test_what_only_the_emulated_pumas_end_can_take_is_refused_elsewhere(tmp_path
             "link.inject", "external")
     refused(child(tmp_path, '[link]\nurl = "/dev/ttyUSB0"\npuma_url = "spy:///dev/ttyUSB0?file=x.txt"'),
             "link.puma_url", "same port")
+
+
+@pytest.mark.parametrize("bad", ["../../x", "/tmp/x", "a/b", "", ".", "..", "x" * 65, "run 1", "-x"])
+def test_an_experiment_id_that_is_no_plain_file_name_is_refused(tmp_path, bad) -> None:
+    """experiment.id names the run's files under --out: a path in it would write outside."""
+    refused(child(tmp_path, f'[experiment]\nid = "{bad}"'), "experiment.id", "names the run's files")
