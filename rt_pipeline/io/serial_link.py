@@ -51,11 +51,21 @@ def open_port(url: str, baudrate: int = 115200, timeout: float | None = 0.05) ->
         raise serial.SerialException(f"cannot open serial port {url!r}: {exc}") from None
 
 
+#: bytes the relay holds for an end that does not read, per direction, before it drops what comes (a cable's
+#: far end has no buffer at all: what is not read is lost)
+RELAY_BUFFER_BYTES = 64 * 1024
+
+
 class PtyPair:
-    """Two raw pseudo-terminals whose slaves are the link's two ends; a relay thread copies between masters."""
+    """Two raw pseudo-terminals whose slaves are the link's two ends; a relay thread copies between masters.
+
+    The relay never blocks: it reads both masters whenever they have bytes and writes each side's bytes when that
+    side's master takes them. Bytes for an end that does not read wait in a buffer of ``buffer_bytes``; beyond
+    it they are dropped and counted (``dropped``: bytes per destination end, "a" and "b"), so a side that never
+    reads its end cannot stop the other direction."""
 
     def __init__(self, link_a: str | Path | None = None, link_b: str | Path | None = None,
-                 fifo_priority: int | None = None) -> None:
+                 fifo_priority: int | None = None, buffer_bytes: int = RELAY_BUFFER_BYTES) -> None:
         self.fifo_priority = fifo_priority
         self.notes: list[str] = []
         self._fds: list[int] = []
@@ -77,6 +87,10 @@ class PtyPair:
                 link.symlink_to(target)
                 self.links.append(link)
         self.bytes_relayed = 0
+        self.buffer_bytes = int(buffer_bytes)
+        self.dropped = {"a": 0, "b": 0}
+        for fd in (self.master_a, self.master_b):
+            os.set_blocking(fd, False)
         self._wake_r, self._wake_w = os.pipe()
         self._stop = False
         self._thread = threading.Thread(target=self._relay, name="pty-relay", daemon=True)
@@ -94,22 +108,40 @@ class PtyPair:
         if self.fifo_priority:
             self.notes = _realtime_thread(self.fifo_priority)
         peer = {self.master_a: self.master_b, self.master_b: self.master_a}
+        end = {self.master_a: "a", self.master_b: "b"}
+        pending = {self.master_a: bytearray(), self.master_b: bytearray()}  # bytes waiting to go into each master
         while not self._stop:
+            writable = [fd for fd, data in pending.items() if data]
             try:
-                ready, _, _ = select.select([self.master_a, self.master_b, self._wake_r], [], [])
+                readable, ready_out, _ = select.select([self.master_a, self.master_b, self._wake_r], writable, [])
             except (OSError, ValueError):
                 return
-            for fd in ready:
-                if fd == self._wake_r:
-                    return
-                try:
-                    data = os.read(fd, 4096)
-                    view = memoryview(data)
-                    while view:
-                        view = view[os.write(peer[fd], view):]
-                except OSError:
-                    return
-                self.bytes_relayed += len(data)
+            if self._wake_r in readable:
+                return
+            try:
+                for fd in readable:
+                    self._take(fd, pending[peer[fd]], end[peer[fd]])
+                for fd in ready_out:
+                    self._give(fd, pending[fd])
+            except OSError:
+                return
+
+    def _take(self, fd: int, out: bytearray, destination: str) -> None:
+        """Read what ``fd`` has; keep it for the peer up to the buffer's size, drop and count the rest."""
+        try:
+            data = os.read(fd, 4096)
+        except BlockingIOError:
+            return
+        room = self.buffer_bytes - len(out)
+        out += data[:max(room, 0)]
+        if len(data) > room:
+            self.dropped[destination] += len(data) - max(room, 0)
+        self.bytes_relayed += len(data)
+
+    @staticmethod
+    def _give(fd: int, data: bytearray) -> None:
+        with contextlib.suppress(BlockingIOError):  # its end's input queue is full: the bytes wait in the buffer
+            del data[:os.write(fd, data)]
 
     def close(self) -> None:
         """Tear the pair down: both ends see their port vanish (read errors), as with a cable pulled."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
@@ -12,7 +13,7 @@ import serial
 from hw_emulators.devices.serial_sender import SerialSender
 from rt_pipeline.io.serial_link import PtyPair, SerialReader, open_port
 from rt_pipeline.wire.messages import CameraVelocity
-from rt_pipeline.wire.velocity_frame import encode, wire_time_ns
+from rt_pipeline.wire.velocity_frame import Decoder, encode, wire_time_ns
 
 pytestmark = pytest.mark.realtime  # wall-clock timing: `make test` runs it alone
 
@@ -155,3 +156,32 @@ def test_the_link_names_the_fault_injector_to_pyserial_only_for_a_faulty_url() -
             "assert type(port).__module__ == 'rt_pipeline.faults.serial', type(port)\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_an_end_that_never_reads_cannot_stop_the_other_direction() -> None:
+    """200 kB written into end B while nobody reads end A (the PUMA never reads its end): the relay keeps its
+    64 kB for A, drops and counts the rest, and frames from A still reach B."""
+    with PtyPair() as pair:
+        flood = os.open(pair.path_b, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        a = open_port(pair.path_a, timeout=0.05)
+        b = open_port(pair.path_b, timeout=0.5)
+        try:
+            written, deadline = 0, time.monotonic() + 10.0
+            while written < 200_000 and time.monotonic() < deadline:
+                try:
+                    written += os.write(flood, bytes(4096))
+                except BlockingIOError:
+                    time.sleep(0.001)
+            time.sleep(0.2)
+            assert written >= 200_000 and pair.dropped["a"] > 0 and pair.dropped["b"] == 0
+            b.reset_input_buffer()  # what the flood itself sent back through its own end
+            a.write(b"".join(encode(sample(k)) for k in range(5)))
+            decoder = Decoder()
+            got: list = []
+            while len(got) < 5 and time.monotonic() < deadline:
+                got += decoder.feed(b.read(4096))
+            assert [s.seq for s in got] == list(range(5))
+        finally:
+            os.close(flood)
+            a.close()
+            b.close()
