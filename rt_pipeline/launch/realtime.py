@@ -324,7 +324,8 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
         counters = _workstation_counters(run_dir / "workstation.log")
         recorder.add_metadata("rtp.run", {"mode": "realtime", "seed": seed,
                                           "estimator": cfg.observer.estimator, "hub": hub,
-                                          "serial": {"workstation": workstation_end, "puma": puma_end},
+                                          "serial": {"workstation": workstation_end, "puma": puma_end,
+                                                     "relay_dropped": dict(pty.dropped) if pty else {}},
                                           "t0_ns": locals().get("t0", 0), "loops": loops, "counters": counters,
                                           "failure": str(failure) if failure else "", "faults": faults})
         recorder.close()
