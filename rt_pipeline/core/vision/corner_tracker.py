@@ -92,7 +92,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rt_pipeline.core.vision.tracker import TrackQuality, TrackResult, _camera_model
+from rt_pipeline.core.vision.tracker import FrameTracker, TrackQuality, TrackResult
 
 _NAN2 = (math.nan, math.nan)
 #: candidates at least this share of the strongest one's strength count as as strong (nearest the centre first)
@@ -148,30 +148,26 @@ class CornerTrackerConfig:
             raise ValueError("match_threshold must be in [-1, 1)")
 
 
-class CornerTracker:
+class CornerTracker(FrameTracker):
     """Tracks one corner frame to frame; ``update(image, t_ns) -> TrackResult`` (see the module's datasheet)."""
 
     def __init__(self, config: CornerTrackerConfig | None = None, K_c: ArrayLike | None = None,
                  dist: ArrayLike | None = None) -> None:
         self.config = cfg = config or CornerTrackerConfig()
-        self.K_c, self.dist = _camera_model(K_c, dist)
+        super().__init__(K_c, dist)
         self._klt_criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, cfg.klt_iterations,
                               cfg.klt_epsilon_px)
         self._sub_criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, cfg.subpix_iterations,
                               cfg.subpix_epsilon_px)
-        self._undist_criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-9)
         self._win = (cfg.window_px, cfg.window_px)
         self._margin = cfg.window_px // 2 + cfg.border_margin_px  # a pixel's KLT window stays in the image
         # cornerSubPix half windows tried on a new corner, largest first; the one that converged re-anchors the track
         self._halves = tuple(sorted({cfg.subpix_half_px, cfg.subpix_half_px // 2 + 1, 2}, reverse=True))
         self._half = cfg.subpix_half_px
         self._crop_half = int(max(48, (cfg.window_px // 2 + 2) * 2**cfg.pyramid_levels + 8))
-        self._prev = np.zeros((cfg.height_px, cfg.width_px), np.uint8)
-        self._grey = np.zeros((cfg.height_px, cfg.width_px), np.uint8)
         self._template = np.zeros(self._win, np.float32)  # patch around the last measured pixel
         self._patch = np.zeros(self._win, np.float32)
         self._patch_at: tuple[float, float] | None = None  # where _patch was last sampled
-        self.frames = self.tracked = self.acquired = self.lost = self.bad_frames = self.missing = 0
         self.strength_dn_px = math.nan
         self.reset()
 
@@ -184,78 +180,11 @@ class CornerTracker:
         self._vel = np.zeros(2)
         self._t_pos_ns: int | None = None
 
-    # public API ---------------------------------------------------------------------------------------
-    def update(self, frame_image: NDArray | None, t_ns: int) -> TrackResult:
-        """Track the corner in one frame; never raises on frame content (see the module's datasheet)."""
-        self.frames += 1
-        t_ns = int(t_ns)
-        img, refused = self._admit(frame_image, t_ns)
-        if refused is not None:
-            return refused
-        try:
-            result, reason = self._measure(img, t_ns)
-        except (cv2.error, ArithmeticError, ValueError, IndexError) as exc:  # one odd frame must not stop the run
-            self._tracking = self._have_prev = False
-            self.bad_frames += 1
-            return self._result(t_ns, TrackQuality.BAD_FRAME, reason=f"bad frame: {type(exc).__name__}: {exc}")
-        np.copyto(self._prev, img)
-        self._have_prev = True
-        if result is None:
-            self._tracking = False
-            self.lost += 1
-            return self._result(t_ns, TrackQuality.LOST, reason=reason)
-        self._tracking = True
-        if result.quality == TrackQuality.TRACKED:
-            self.tracked += 1
-        else:
-            self.acquired += 1
-        return result
-
-    @property
-    def counters(self) -> dict[str, int]:
-        return {"frames": self.frames, "tracked": self.tracked, "acquired": self.acquired, "lost": self.lost,
-                "bad_frames": self.bad_frames, "missing": self.missing}
-
-    def normalise(self, u: float, v: float) -> tuple[float, float]:
-        """Normalised coordinates (x, y) of a pixel through Kc and the distortion (cv2.undistortPoints)."""
-        pts = np.array([[[u, v]]], dtype=np.float64)
-        m = cv2.undistortPoints(pts, self.K_c, self.dist, criteria=self._undist_criteria).reshape(2)
-        return float(m[0]), float(m[1])
+    def _drop_track(self) -> None:
+        """A bad or blank frame ends the track but keeps the target's appearance (a reset would forget it)."""
+        self._tracking = self._have_prev = False
 
     # internals ----------------------------------------------------------------------------------------
-    def _admit(self, frame_image: NDArray | None, t_ns: int) -> tuple[NDArray[np.uint8], TrackResult | None]:
-        """The frame as grey uint8, or the result that refuses it: missing, bad or blank."""
-        if frame_image is None:
-            self.missing += 1
-            return self._grey, self._result(t_ns, TrackQuality.NO_FRAME, reason="missing frame")
-        img = self._as_grey(frame_image)
-        if img is None:
-            self.bad_frames += 1
-            shape = getattr(frame_image, "shape", None)
-            dtype = getattr(frame_image, "dtype", type(frame_image).__name__)
-            return self._grey, self._result(t_ns, TrackQuality.BAD_FRAME,
-                                            reason=f"bad frame: shape {shape}, dtype {dtype}")
-        lo, hi, _, _ = cv2.minMaxLoc(img[::8, ::8])
-        if hi - lo < self.config.min_frame_contrast_dn:
-            self._tracking = False
-            self.lost += 1
-            return img, self._result(t_ns, TrackQuality.LOST, reason="blank frame (no contrast)")
-        return img, None
-
-    def _as_grey(self, image: NDArray) -> NDArray[np.uint8] | None:
-        cfg = self.config
-        if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
-            return None
-        if image.ndim == 3 and image.shape[2] in (3, 4) and image.shape[:2] == (cfg.height_px, cfg.width_px):
-            code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
-            cv2.cvtColor(image, code, dst=self._grey)
-            return self._grey
-        if image.ndim == 3 and image.shape[2] == 1:
-            image = image[:, :, 0]
-        if image.ndim != 2 or image.shape != (cfg.height_px, cfg.width_px):
-            return None
-        return image
-
     def _measure(self, img: NDArray[np.uint8], t_ns: int) -> tuple[TrackResult | None, str]:
         """Track from the last pixel if there is a track, else (or if that fails) search around it or the seed."""
         reason = ""
@@ -265,9 +194,8 @@ class CornerTracker:
                 return result, ""
             self._tracking = False
         result, why = self._detect(img, t_ns)
-        if result is not None and reason:
-            return TrackResult(result.t_ns, result.quality, result.pixel, result.normalised, result.fb_error_px,
-                               result.appearance, result.x_corner_score, result.scale, reason), ""
+        if result is not None:
+            return result, reason  # FrameTracker.update puts why the track was lost on the re-detected result
         return result, f"{reason}; {why}" if reason else why
 
     def _result(self, t_ns: int, quality: TrackQuality, pixel: tuple[float, float] = _NAN2,

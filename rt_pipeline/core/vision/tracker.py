@@ -49,6 +49,7 @@ import functools
 import math
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
+from typing import Any
 
 import cv2
 import numpy as np
@@ -300,16 +301,128 @@ def _camera_model(K_c: ArrayLike | None, dist: ArrayLike | None) -> tuple[NDArra
     return K, d
 
 
-class MarkerTracker:
-    """Tracks the fiducial marker frame to frame; ``update(image, t_ns) -> TrackResult``.
+class FrameTracker:
+    """What every tracker of the workstation does with a frame, around its own ``_measure``.
 
-    Counters: ``frames`` (updates), ``tracked``, ``acquired``, ``lost``, ``bad_frames``, ``missing``.
+    ``update(image, t_ns) -> TrackResult`` never raises on frame content: a missing frame gives NO_FRAME, one of
+    the wrong size or type (or one an OpenCV call rejects) BAD_FRAME, a blank frame (or one ``_untrackable``
+    names a reason for) LOST; otherwise ``_measure`` tracks it. Counters: ``frames`` (updates), ``tracked``,
+    ``acquired``, ``lost``, ``bad_frames``, ``missing``. A subclass sets ``config`` (with ``width_px``,
+    ``height_px``, ``min_frame_contrast_dn``) before calling ``__init__`` here, and implements ``_measure``,
+    ``_result`` and ``reset``; ``_drop_track`` (what a bad or blank frame does to the track) defaults to reset.
+    """
+
+    config: Any  # TrackerConfig, CornerTrackerConfig, ...: width_px, height_px, min_frame_contrast_dn
+
+    def __init__(self, K_c: ArrayLike | None, dist: ArrayLike | None) -> None:
+        cfg = self.config
+        self.K_c, self.dist = _camera_model(K_c, dist)
+        self._undist_criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-9)
+        self._prev = np.zeros((cfg.height_px, cfg.width_px), np.uint8)
+        self._grey = np.zeros((cfg.height_px, cfg.width_px), np.uint8)
+        self._tracking = False
+        self._have_prev = False
+        self.frames = self.tracked = self.acquired = self.lost = self.bad_frames = self.missing = 0
+
+    def update(self, frame_image: NDArray | None, t_ns: int) -> TrackResult:
+        """Track the target in one frame (grey uint8 H x W; a BGR frame of the right size is converted)."""
+        self.frames += 1
+        t_ns = int(t_ns)
+        img, refused = self._admit(frame_image, t_ns)
+        if refused is not None:
+            return refused
+        try:
+            result, reason = self._measure(img, t_ns)
+        except (cv2.error, ArithmeticError, ValueError, IndexError) as exc:  # one odd frame must not stop the run
+            self._drop_track()
+            self.bad_frames += 1
+            return self._result(t_ns, TrackQuality.BAD_FRAME, reason=f"bad frame: {type(exc).__name__}: {exc}")
+        np.copyto(self._prev, img)
+        self._have_prev = True
+        if result is None:
+            self._tracking = False
+            self.lost += 1
+            return self._result(t_ns, TrackQuality.LOST, reason=reason)
+        self._tracking = True
+        if reason and not result.reason:
+            result = replace(result, reason=reason)
+        if result.quality == TrackQuality.TRACKED:
+            self.tracked += 1
+        else:
+            self.acquired += 1
+        return result
+
+    @property
+    def counters(self) -> dict[str, int]:
+        return {"frames": self.frames, "tracked": self.tracked, "acquired": self.acquired, "lost": self.lost,
+                "bad_frames": self.bad_frames, "missing": self.missing}
+
+    def normalise(self, u: float, v: float) -> tuple[float, float]:
+        """Normalised coordinates (x, y) of a pixel through Kc and the distortion (cv2.undistortPoints)."""
+        pts = np.array([[[u, v]]], dtype=np.float64)
+        m = cv2.undistortPoints(pts, self.K_c, self.dist, criteria=self._undist_criteria).reshape(2)
+        return float(m[0]), float(m[1])
+
+    def reset(self) -> None:
+        raise NotImplementedError
+
+    def _measure(self, img: NDArray[np.uint8], t_ns: int) -> tuple[TrackResult | None, str]:
+        raise NotImplementedError
+
+    def _result(self, t_ns: int, quality: TrackQuality, pixel: tuple[float, float] = _NAN2,
+                reason: str = "") -> TrackResult:
+        raise NotImplementedError
+
+    def _drop_track(self) -> None:
+        self.reset()
+
+    def _untrackable(self) -> str:
+        """Why no frame can be tracked as configured ("" when one can)."""
+        return ""
+
+    def _admit(self, frame_image: NDArray | None, t_ns: int) -> tuple[NDArray[np.uint8], TrackResult | None]:
+        """The frame as grey uint8, or the result that refuses it: missing, bad, blank or untrackable."""
+        if frame_image is None:
+            self.missing += 1
+            return self._grey, self._result(t_ns, TrackQuality.NO_FRAME, reason="missing frame")
+        img = self._as_grey(frame_image)
+        if img is None:
+            self.bad_frames += 1
+            shape = getattr(frame_image, "shape", None)
+            dtype = getattr(frame_image, "dtype", type(frame_image).__name__)
+            return self._grey, self._result(t_ns, TrackQuality.BAD_FRAME,
+                                            reason=f"bad frame: shape {shape}, dtype {dtype}")
+        lo, hi, _, _ = cv2.minMaxLoc(img[::8, ::8])
+        why = "blank frame (no contrast)" if hi - lo < self.config.min_frame_contrast_dn else self._untrackable()
+        if why:
+            self._drop_track()
+            self.lost += 1
+            return img, self._result(t_ns, TrackQuality.LOST, reason=why)
+        return img, None
+
+    def _as_grey(self, image: NDArray) -> NDArray[np.uint8] | None:
+        cfg = self.config
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
+            return None
+        if image.ndim == 3 and image.shape[2] in (3, 4) and image.shape[:2] == (cfg.height_px, cfg.width_px):
+            code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+            cv2.cvtColor(image, code, dst=self._grey)
+            return self._grey
+        if image.ndim == 3 and image.shape[2] == 1:
+            image = image[:, :, 0]
+        if image.ndim != 2 or image.shape != (cfg.height_px, cfg.width_px):
+            return None
+        return image
+
+
+class MarkerTracker(FrameTracker):
+    """Tracks the fiducial marker frame to frame; ``update(image, t_ns) -> TrackResult`` (``FrameTracker``).
     """
 
     def __init__(self, config: TrackerConfig | None = None, K_c: ArrayLike | None = None,
                  dist: ArrayLike | None = None) -> None:
         self.config = cfg = config or TrackerConfig()
-        self.K_c, self.dist = _camera_model(K_c, dist)
+        super().__init__(K_c, dist)
         g = cfg.marker
         fu, fv = self.K_c[0, 0] / cfg.nominal_depth_m, self.K_c[1, 1] / cfg.nominal_depth_m  # px/m at nominal
         self._ring = (g.ring_radius_m * fu, g.ring_radius_m * fv)
@@ -332,11 +445,7 @@ class MarkerTracker:
                               cfg.klt_epsilon_px)
         self._sub_criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, cfg.subpix_iterations,
                               cfg.subpix_epsilon_px)
-        self._undist_criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-9)
         self._crop_half = int(max(48, (cfg.window_px // 2 + 2) * 2 ** cfg.pyramid_levels + 8))
-        self._prev = np.zeros((cfg.height_px, cfg.width_px), np.uint8)
-        self._grey = np.zeros((cfg.height_px, cfg.width_px), np.uint8)
-        self.frames = self.tracked = self.acquired = self.lost = self.bad_frames = self.missing = 0
         self._last_scale = 1.0  # where the next sweep starts (kept over losses)
         self._sweep: list[tuple[int, _Template]] = []  # scales the current search has yet to visit
         self.reset()
@@ -445,49 +554,6 @@ class MarkerTracker:
         return float(abs(np.dot(profile - profile.mean(), self._e2)) * 2.0 / profile.size)
 
     # public API ---------------------------------------------------------------------------------------
-    def update(self, frame_image: NDArray | None, t_ns: int) -> TrackResult:
-        """Track the marker in one frame (grey uint8 H x W; a BGR frame of the right size is converted).
-
-        Never raises on frame content: a missing frame gives NO_FRAME, one of the wrong size or type (or one an
-        OpenCV call rejects) BAD_FRAME, a blank frame or no marker LOST.
-        """
-        self.frames += 1
-        t_ns = int(t_ns)
-        img, refused = self._admit(frame_image, t_ns)
-        if refused is not None:
-            return refused
-        try:
-            result, reason = self._measure(img, t_ns)
-        except (cv2.error, ArithmeticError, ValueError, IndexError) as exc:  # one odd frame must not stop the run
-            self.reset()
-            self.bad_frames += 1
-            return self._result(t_ns, TrackQuality.BAD_FRAME, reason=f"bad frame: {type(exc).__name__}: {exc}")
-        np.copyto(self._prev, img)
-        self._have_prev = True
-        if result is None:
-            self._tracking = False
-            self.lost += 1
-            return self._result(t_ns, TrackQuality.LOST, reason=reason)
-        self._tracking = True
-        if reason and not result.reason:
-            result = replace(result, reason=reason)
-        if result.quality == TrackQuality.TRACKED:
-            self.tracked += 1
-        else:
-            self.acquired += 1
-        return result
-
-    @property
-    def counters(self) -> dict[str, int]:
-        return {"frames": self.frames, "tracked": self.tracked, "acquired": self.acquired, "lost": self.lost,
-                "bad_frames": self.bad_frames, "missing": self.missing}
-
-    def normalise(self, u: float, v: float) -> tuple[float, float]:
-        """Normalised coordinates (x, y) of a pixel through Kc and the distortion (cv2.undistortPoints)."""
-        pts = np.array([[[u, v]]], dtype=np.float64)
-        m = cv2.undistortPoints(pts, self.K_c, self.dist, criteria=self._undist_criteria).reshape(2)
-        return float(m[0]), float(m[1])
-
     def untrackable_reason(self) -> str:
         """Why no depth of ``depth_range_m`` can be tracked ("" if some can): the marker's quiet-zone radius
         (fu R / Z, fv R / Z) is below ``min_ring_px`` at the far end or does not fit in the frame at the near end."""
@@ -501,29 +567,8 @@ class MarkerTracker:
                 f"{cfg.width_px}x{cfg.height_px} frame)")
 
     # internals ----------------------------------------------------------------------------------------
-    def _admit(self, frame_image: NDArray | None, t_ns: int) -> tuple[NDArray[np.uint8], TrackResult | None]:
-        """The frame as grey uint8, or the result that refuses it: missing, bad, blank, or no trackable depth."""
-        if frame_image is None:
-            self.missing += 1
-            return self._grey, self._result(t_ns, TrackQuality.NO_FRAME, reason="missing frame")
-        img = self._as_grey(frame_image)
-        if img is None:
-            self.bad_frames += 1
-            shape = getattr(frame_image, "shape", None)
-            dtype = getattr(frame_image, "dtype", type(frame_image).__name__)
-            return self._grey, self._result(t_ns, TrackQuality.BAD_FRAME,
-                                            reason=f"bad frame: shape {shape}, dtype {dtype}")
-        lo, hi, _, _ = cv2.minMaxLoc(img[::8, ::8])
-        why = ""
-        if hi - lo < self.config.min_frame_contrast_dn:
-            why = "blank frame (no contrast)"
-        elif not self.scales:
-            why = self.untrackable_reason()
-        if why:
-            self.reset()
-            self.lost += 1
-            return img, self._result(t_ns, TrackQuality.LOST, reason=why)
-        return img, None
+    def _untrackable(self) -> str:
+        return "" if self.scales else self.untrackable_reason()
 
     def _measure(self, img: NDArray[np.uint8], t_ns: int) -> tuple[TrackResult | None, str]:
         """Track from the last position if there is one, else (or if that fails) search the frame."""
@@ -535,20 +580,6 @@ class MarkerTracker:
             result, why = self._acquire(img, t_ns)
             reason = f"{reason}; {why}" if reason else why
         return result, reason
-
-    def _as_grey(self, image: NDArray) -> NDArray[np.uint8] | None:
-        cfg = self.config
-        if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
-            return None
-        if image.ndim == 3 and image.shape[2] in (3, 4) and image.shape[:2] == (cfg.height_px, cfg.width_px):
-            code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
-            cv2.cvtColor(image, code, dst=self._grey)
-            return self._grey
-        if image.ndim == 3 and image.shape[2] == 1:
-            image = image[:, :, 0]
-        if image.ndim != 2 or image.shape != (cfg.height_px, cfg.width_px):
-            return None
-        return image
 
     def _result(self, t_ns: int, quality: TrackQuality, pixel: tuple[float, float] = _NAN2,
                 fb: float = math.nan, appearance: float = math.nan, xscore: float = math.nan,
