@@ -5,13 +5,12 @@ sender (examples/velocity_sender.py, written from docs/WIRE.md, nothing of this 
 from __future__ import annotations
 
 import json
-import os
-import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from child_process import end_by_pid
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -19,16 +18,6 @@ ROOT = Path(__file__).resolve().parents[2]
 def start(args: list[str]) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
-
-
-def end(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        os.kill(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=5)
 
 
 @pytest.mark.timeout(90)
@@ -47,7 +36,7 @@ def test_the_example_sender_checked_with_the_monitor(tmp_path: Path) -> None:
     finally:
         for proc in (sender, monitor, cable):
             if proc is not None:
-                end(proc)
+                end_by_pid(proc)
     lines = out.strip().splitlines()
     counters = json.loads(lines[-1])
     assert counters["samples"] == counters["frames_ok"] == 30
@@ -63,7 +52,7 @@ def test_the_monitor_says_so_when_nothing_arrives(tmp_path: Path) -> None:
         monitor = start(["-m", "rt_pipeline.io.serial_link", "monitor", ends["b"], "--timeout-s", "1"])
         out, _ = monitor.communicate(timeout=30)
     finally:
-        end(cable)
+        end_by_pid(cable)
     assert monitor.returncode == 1 and json.loads(out.strip().splitlines()[-1])["samples"] == 0
 
 
@@ -81,7 +70,7 @@ def test_the_monitor_applies_the_workstations_limits(tmp_path: Path) -> None:
     finally:
         for proc in (sender, monitor, cable):
             if proc is not None:
-                end(proc)
+                end_by_pid(proc)
     counters = json.loads(out.strip().splitlines()[-1])
     # (frames sent before the monitor had opened its port are flushed by the open: not all 10 reach it)
     assert monitor.returncode == 1 and counters["samples"] == 0 and counters["out_of_range"] >= 3

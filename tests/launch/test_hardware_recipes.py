@@ -12,8 +12,6 @@
 from __future__ import annotations
 
 import json
-import os
-import signal
 import subprocess
 import sys
 import threading
@@ -21,6 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
+from child_process import end_by_pid
 
 from rt_pipeline.cli import main
 from rt_pipeline.io.bus import free_tcp_port
@@ -74,13 +73,7 @@ class Proc:
         return code
 
     def end(self) -> None:
-        if self.popen.poll() is None:
-            os.kill(self.popen.pid, signal.SIGTERM)
-            try:
-                self.popen.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                os.kill(self.popen.pid, signal.SIGKILL)
-                self.popen.wait(timeout=5)
+        end_by_pid(self.popen)
 
 
 def cable(tmp_path: Path) -> tuple[Proc, dict]:

@@ -27,6 +27,8 @@ from pathlib import Path
 import pytest
 
 # the other side only: what the independent implementation below is checked against
+from child_process import end_by_pid
+
 from rt_pipeline.core.observers.interface import ObserverStatus
 from rt_pipeline.io.serial_link import PtyPair, SerialReader
 from rt_pipeline.rt.arrival_clock import ArrivalClock
@@ -516,16 +518,6 @@ def collect(reader: SerialReader, n: int, timeout_s: float, proc: subprocess.Pop
     return out
 
 
-def end_process(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        os.kill(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait()
-
-
 def run_sender(args: list[str], n: int, stop_after: bool = False) -> tuple[list, Decoder, int, str, int, int]:
     """The example sender on one end of a pty pair, the project's SerialReader on the other: (samples,
     decoder, exit status, stderr, clock before, clock after)."""
@@ -546,7 +538,7 @@ def run_sender(args: list[str], n: int, stop_after: bool = False) -> tuple[list,
         got += reader.channel.drain()  # anything more would be a frame too many
     finally:
         if proc is not None:
-            end_process(proc)
+            end_by_pid(proc)
         reader.stop()
         pair.close()
     return got, reader.decoder, proc.returncode, err, before, after
