@@ -27,6 +27,7 @@ from rt_pipeline.experiment.config import list_experiments, load_config
 from rt_pipeline.io import recorder as recorder_module
 from rt_pipeline.io.recorder import FRAME_TOPIC, Recorder
 from rt_pipeline.launch.lockstep import prepare_lockstep, run_lockstep
+from rt_pipeline.wire.messages import robot_states_in
 
 
 class _Capture:
@@ -103,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
     messages = run_messages(args.set)
     frames = [m for m in messages if m[0] == FRAME_TOPIC]
     rest = [m for m in messages if m[0] != FRAME_TOPIC]
-    print(f"{args.set}: {len(messages)} messages ({len(frames)} frames, "
+    samples = sum(robot_states_in(d) or 1 for _, d, _ in messages)  # a batch of 1 kHz samples is one payload
+    print(f"{args.set}: {len(messages)} payloads holding {samples} messages ({len(frames)} frames, "
           f"{sum(len(m[1]) for m in messages) / 1e6:.1f} MB); CPU seconds, median of {args.repeat}")
     results = {}
     with tempfile.TemporaryDirectory(prefix="rtp-bench-recorder-") as tmp:
@@ -125,7 +127,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  the same records through mcap's Writer: {results['library_writer_all']:.2f} s, "
           f"{results['library_writer_file_mb']:.1f} MB")
     if args.json is not None:
-        args.json.write_text(json.dumps({"set": args.set, "messages": len(messages), **results}, indent=2))
+        args.json.write_text(json.dumps({"set": args.set, "payloads": len(messages), "messages": samples,
+                                              **results}, indent=2))
     return 0
 
 

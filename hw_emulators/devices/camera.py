@@ -20,9 +20,16 @@ import time
 from collections import deque
 from collections.abc import Mapping
 
+import cv2
 import numpy as np
 
-from hw_emulators.devices.common import device_arguments, fifo_priority, read_config, run_realtime
+from hw_emulators.devices.common import (
+    HostOptions,
+    device_arguments,
+    fifo_priority,
+    read_config,
+    run_realtime,
+)
 from hw_emulators.devices.transport import DeviceSession
 from hw_emulators.lab import LabSetup
 from hw_emulators.models import two_link
@@ -31,7 +38,7 @@ from rt_pipeline.errors import WireError
 from rt_pipeline.rt.stats import Histogram
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.fault_schedule import SCENE_KINDS, parse_fault_schedule
-from rt_pipeline.wire.messages import FrameHeader, RobotState, decode, robot_state_time
+from rt_pipeline.wire.messages import FrameHeader, RobotState, decode, robot_state_time, split_robot_states
 
 FRAME_RATE_HZ = 30.0
 #: real time: the loop's ticks per frame period (30 Hz: 3 x 11 111 111 ns is the frame period exactly)
@@ -211,9 +218,9 @@ class CameraDevice:
     def _drain(self) -> None:
         for sub, history in ((self.camera_truth, self._camera), (self.target_truth, self._target)):
             while (sample := sub.try_recv()) is not None:
-                data = sample.payload.to_bytes()
                 try:
-                    history.add(robot_state_time(data), data)
+                    for data in split_robot_states(sample.payload.to_bytes()):  # a batch of samples (WIRE.md)
+                        history.add(robot_state_time(data), data)
                 except WireError:
                     self.bad_messages += 1
 
@@ -334,6 +341,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         # in real time the loop wakes three times a frame, one of them just after each exposure has ended: a frame
         # that falls due during a slow one is rendered a third of a frame later, not dropped with its period
+        threads = int(config.get("realtime", {}).get("opencv_threads", 1))
+        if threads:
+            cv2.setNumThreads(threads)  # realtime.opencv_threads: one renders as fast on two cores, at half the CPU
         device = CameraDevice(config, session, seed=args.seed)
         device.period_ns = device.frame_period_ns // TICKS_PER_FRAME
         # wake just after the exposure ends, then wait (briefly) for the pose at its end to arrive
@@ -341,7 +351,8 @@ def main(argv: list[str] | None = None) -> int:
         device.pose_wait_s = 0.010
         device.warm_up()
         return run_realtime(device, session, fifo_priority(args, config, "camera_fifo_priority"),
-                            trim_memory_every_s=1.0)  # RSS = what is in use
+                            trim_memory_every_s=1.0,  # RSS = what is in use
+                            host=HostOptions.from_config(config, robot=False))
     finally:
         session.close()
 

@@ -22,12 +22,14 @@ import json
 import signal
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
 from rt_pipeline.rt.clock import RealClock
 from rt_pipeline.rt.handshake import CONTROL_KEY, wait_for_start
+from rt_pipeline.rt.host import CpuLatencyRequest, lock_memory
 from rt_pipeline.rt.periodic import (
     HEALTH_PERIOD_NS,
     HealthReporter,
@@ -46,7 +48,8 @@ from rt_pipeline.wire.messages import ProcessState
 class DeviceComponent(Protocol):
     """A device as ``run_realtime`` drives it. Optional members: ``epoch_ns`` (set to t0 before the loop),
     ``idle()`` (every 50 ms while the loop has not started: the camera takes in its poses),
-    ``begin_controlled_stop(t_ns)`` (the robots), ``finish()`` (after a loop that ran to its end), ``stats()``
+    ``begin_controlled_stop(t_ns)`` (the robots), ``finish()`` (after a loop that ran to its end), ``flush()``
+    (after the loop however it ended: what the component still holds, the robots' batched samples), ``stats()``
     (added to the final statistics line), and ``dropped``: the work items the component dropped because it fell
     behind (the camera's frames, one per period); where it counts them they are what the process reports as
     missed, otherwise the loop's skipped periods are."""
@@ -90,11 +93,12 @@ def read_config(path: str) -> dict:
 
 def run_realtime(component: DeviceComponent, session, fifo_priority: int | None = None,
                  extra_step: Callable[[int], None] | None = None, peer_stale_s: float = 0.5,
-                 trim_memory_every_s: float = 0.0) -> int:
+                 trim_memory_every_s: float = 0.0, host: HostOptions | None = None) -> int:
     """Steps 2 and 3 of the module docstring; returns the process's exit status.
 
     The launcher sends a heartbeat at 10 Hz; a component with ``begin_controlled_stop(t_s)`` (the robots) that
-    hears nothing for ``peer_stale_s`` brings its arm to a controlled stop and reports ``HELD`` in its health."""
+    hears nothing for ``peer_stale_s`` brings its arm to a controlled stop and reports ``HELD`` in its health.
+    ``host``: the real-time set-up of the process for its loop (``HostOptions``; none by default)."""
     clock = RealClock()
     health = session.publisher(keys.health(component.name))
     control = session.subscribe_fifo(CONTROL_KEY, 64)
@@ -111,8 +115,14 @@ def run_realtime(component: DeviceComponent, session, fifo_priority: int | None 
     def stopping() -> bool:
         return stop["flag"] or reporter.stop_requested
 
+    latency = CpuLatencyRequest(host.cpu_latency_us if host is not None else -1)
     try:
         _configure_threads(component.name, fifo_priority)  # after the reporter starts: it is raised as well
+        notes = [latency.note] if latency.note else []
+        if host is not None and host.lock_memory:
+            notes += lock_memory()
+        for note in notes:
+            print(f"{component.name}: {note}", file=sys.stderr)
         _wait_until(clock, loop.next_deadline_ns - component.period_ns, stopping,  # READY until the loop starts
                     getattr(component, "idle", None))
         reporter.state = ProcessState.RUNNING
@@ -122,11 +132,29 @@ def run_realtime(component: DeviceComponent, session, fifo_priority: int | None 
         if not stopping() and hasattr(component, "finish"):
             component.finish()  # the loop ran to its end: what is still due (at most one camera frame)
     finally:
+        if hasattr(component, "flush"):
+            component.flush()  # the robots' samples still held in a batch
+        latency.close()
         reporter.refresh()
         reporter.close(ProcessState.STOPPING)
     time.sleep(0.05)  # let the last messages leave
     print(device_stats_line(component, loop.stats), file=sys.stderr, flush=True)
     return 0
+
+
+@dataclass(frozen=True)
+class HostOptions:
+    """A device process's real-time set-up (``rt_pipeline.rt.host``): the PM QoS CPU latency held for the loop
+    (-1: none) and ``mlockall``."""
+
+    cpu_latency_us: int = -1
+    lock_memory: bool = False
+
+    @classmethod
+    def from_config(cls, config: Mapping, robot: bool) -> HostOptions:
+        """``realtime.cpu_latency_us`` and, for a robot's process, ``realtime.lock_memory`` of a resolved config."""
+        rt = config.get("realtime", {})
+        return cls(int(rt.get("cpu_latency_us", 0)), robot and bool(rt.get("lock_memory", True)))
 
 
 def missed_count(component: DeviceComponent, stats: LoopStats) -> Callable[[], int]:

@@ -1,8 +1,9 @@
 """The PUMA workstation (the thesis's QNX PC with Qmotor): 1 kHz PID on the emulated PUMA 560.
 
-Publishes every tick ``rtp/puma/state`` (measured joints, the camera pose as the lab computed it: encoders and
+Publishes for every tick ``rtp/puma/state`` (measured joints, the camera pose as the lab computed it: encoders and
 the nominal mount) and ``rtp/puma/truth`` (the plant's joints and the real camera pose, mount error included:
-what the camera renders from). At 30 Hz it sends the camera twist (v_c, omega in the camera frame, from the
+what the camera renders from), in batches of ``bus.state_batch`` ticks sent at once when a camera exposure
+ends (``state_batch``). At 30 Hz it sends the camera twist (v_c, omega in the camera frame, from the
 measured joints: exactly what the lab sent) over the serial link and on ``rtp/puma/velocity``, and the true
 twist of the real camera on ``rtp/puma/true_velocity`` (ground truth for the velocity error of a run). After
 missed periods the 30 Hz samples go on from the next one due: the ones whose time passed are skipped and
@@ -17,8 +18,15 @@ from collections.abc import Mapping
 
 from hw_emulators.control.camera_motion import plan_camera_motion
 from hw_emulators.control.puma_station import PumaStation, PumaStationConfig
-from hw_emulators.devices.common import device_arguments, fifo_priority, read_config, run_realtime
+from hw_emulators.devices.common import (
+    HostOptions,
+    device_arguments,
+    fifo_priority,
+    read_config,
+    run_realtime,
+)
 from hw_emulators.devices.serial_sender import SerialSender
+from hw_emulators.devices.state_batch import StateBatcher
 from hw_emulators.devices.transport import DeviceSession
 from hw_emulators.lab import LabSetup
 from hw_emulators.models import puma560
@@ -63,8 +71,9 @@ class PumaDevice:
         self.end_time_ns = round(float(plan.t[-1]) * 1e9)
         self.measured_run_ns = round(scenario.duration_s * 1e9)
         self.serial = serial
-        self.state_pub = bus.publisher(keys.PUMA_STATE)
-        self.truth_pub = bus.publisher(keys.PUMA_TRUTH)
+        # state and truth go out in batches (bus.state_batch), each flushed at once when a camera exposure ends
+        self.states = StateBatcher.from_config((bus.publisher(keys.PUMA_STATE), bus.publisher(keys.PUMA_TRUTH)),
+                                               config)
         self.velocity_pub = bus.publisher(keys.PUMA_VELOCITY)
         self.true_velocity_pub = bus.publisher(keys.PUMA_TRUE_VELOCITY)
         self._velocity_period_ns = round(1e9 / VELOCITY_RATE_HZ)
@@ -87,10 +96,10 @@ class PumaDevice:
         station = self.station
         station.update(t_ns / 1e9)
         stamp = self.epoch_ns + t_ns
-        self.state_pub.put(encode_robot_state(self.seq, stamp, station.q_measured, station.qd_measured,
-                                              *station.lab_pose_quaternion))
         plant = station.plant
-        self.truth_pub.put(encode_robot_state(self.seq, stamp, plant.q, plant.qd, *station.true_pose_quaternion))
+        self.states.add(t_ns, encode_robot_state(self.seq, stamp, station.q_measured, station.qd_measured,
+                                                 *station.lab_pose_quaternion),
+                        encode_robot_state(self.seq, stamp, plant.q, plant.qd, *station.true_pose_quaternion))
         self.seq += 1
         if t_ns >= self._next_velocity_ns:
             v_c, w_c = station.sent_twist()
@@ -102,6 +111,10 @@ class PumaDevice:
             behind = (t_ns - self._next_velocity_ns) // self._velocity_period_ns  # whole periods past this one
             self.velocity_skipped += behind
             self._next_velocity_ns += (behind + 1) * self._velocity_period_ns
+
+    def flush(self) -> None:
+        """The loop has ended: send the state and truth samples still held in a batch."""
+        self.states.flush()
 
     def stats(self) -> dict:
         """For the final statistics line: velocity samples skipped, frames the paced serial sender dropped
@@ -129,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         device = PumaDevice(config, session, sender)
         return run_realtime(device, session, fifo_priority(args, config),
-                            peer_stale_s=float(config.get("realtime", {}).get("peer_stale_s", 0.5)))
+                            peer_stale_s=float(config.get("realtime", {}).get("peer_stale_s", 0.5)),
+                            host=HostOptions.from_config(config, robot=True))
     finally:
         sender.stop()
         session.close()

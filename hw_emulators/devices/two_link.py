@@ -1,7 +1,8 @@
 """The two-link workstation (the second QNX PC): 1 kHz RISE on the emulated two-link arm carrying the target.
 
-Publishes every tick ``rtp/two_link/state`` (measured joints, the target's position as the lab computed it from
-the encoders) and ``rtp/two_link/truth`` (the plant's joints and the target's true position). In a static-target
+Publishes for every tick ``rtp/two_link/state`` (measured joints, the target's position as the lab computed it
+from the encoders) and ``rtp/two_link/truth`` (the plant's joints and the target's true position), in batches of
+``bus.state_batch`` ticks sent at once when a camera exposure ends (``state_batch``). In a static-target
 experiment the marker is fixed to the table and the arm stands still beside it; the streams then carry the
 marker's fixed position.
 
@@ -13,7 +14,14 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from hw_emulators.control.two_link_station import TwoLinkStation, TwoLinkStationConfig
-from hw_emulators.devices.common import device_arguments, fifo_priority, read_config, run_realtime
+from hw_emulators.devices.common import (
+    HostOptions,
+    device_arguments,
+    fifo_priority,
+    read_config,
+    run_realtime,
+)
+from hw_emulators.devices.state_batch import StateBatcher
 from hw_emulators.devices.transport import DeviceSession
 from hw_emulators.lab import LabSetup
 from rt_pipeline.wire import keys
@@ -38,8 +46,9 @@ class TwoLinkDevice:
                                           setup.two_link, self.layout.target_path)
         self.start_time_ns = round(-options.ramp_time_s * 1e9)
         self.end_time_ns = round((scenario.duration_s + 1.0) * 1e9)
-        self.state_pub = bus.publisher(keys.TWO_LINK_STATE)
-        self.truth_pub = bus.publisher(keys.TWO_LINK_TRUTH)
+        # in batches (bus.state_batch), each flushed at once when a camera exposure ends
+        self.states = StateBatcher.from_config(
+            (bus.publisher(keys.TWO_LINK_STATE), bus.publisher(keys.TWO_LINK_TRUTH)), config)
         self.seq = 0
         self.epoch_ns = 0  # the sender's clock at the experiment's t = 0 (set by the runtime)
 
@@ -54,14 +63,17 @@ class TwoLinkDevice:
         if st is None:
             p = self.layout.target_start
             msg = encode_robot_state(self.seq, stamp, (0.0, 0.0), (0.0, 0.0), p, IDENTITY)
-            self.state_pub.put(msg)
-            self.truth_pub.put(msg)
+            self.states.add(t_ns, msg, msg)
         else:
             st.update(t_ns / 1e9)
-            self.state_pub.put(encode_robot_state(self.seq, stamp, st.q_measured, st.controller.qd_estimate,
-                                                  st.tip_measured, IDENTITY))
-            self.truth_pub.put(encode_robot_state(self.seq, stamp, st.plant.q, st.plant.qd, st.tip_true, IDENTITY))
+            self.states.add(t_ns, encode_robot_state(self.seq, stamp, st.q_measured, st.controller.qd_estimate,
+                                                     st.tip_measured, IDENTITY),
+                            encode_robot_state(self.seq, stamp, st.plant.q, st.plant.qd, st.tip_true, IDENTITY))
         self.seq += 1
+
+    def flush(self) -> None:
+        """The loop has ended: send the state and truth samples still held in a batch."""
+        self.states.flush()
 
 
 def lockstep_component(config: Mapping, bus, serial_link=None, seed: int = 0, cache: dict | None = None
@@ -75,7 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     session = DeviceSession(tuple(args.connect))
     try:
         return run_realtime(TwoLinkDevice(config, session), session, fifo_priority(args, config),
-                            peer_stale_s=float(config.get("realtime", {}).get("peer_stale_s", 0.5)))
+                            peer_stale_s=float(config.get("realtime", {}).get("peer_stale_s", 0.5)),
+                            host=HostOptions.from_config(config, robot=True))
     finally:
         session.close()
 

@@ -221,6 +221,12 @@ class RealtimeConfig:
                              doc="a robot that hears no launcher heartbeat (10 Hz) this long stops its arm")
     on_process_fault: str = _f("stop", choices=("stop", "continue"),
                                doc="a process died or hung: stop the run (default) or go on without it")
+    cpu_latency_us: int = _f(0, lo=-1, hi=10_000_000, doc="PM QoS CPU wake-up latency requested for the run "
+                             "(/dev/cpu_dma_latency, as cyclictest does; 0: the shallowest idle state; -1: none)")
+    lock_memory: bool = _f(True, doc="mlockall in the robots' processes: no page fault inside a 1 kHz loop")
+    opencv_threads: int = _f(1, lo=0, hi=64, doc="OpenCV's worker threads in the camera and workstation processes "
+                             "(0: OpenCV's default, one per core; its idle workers spin, and on two cores a second "
+                             "one costs more CPU than it saves time)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -242,6 +248,9 @@ class BusSection:
 
     hub: str = _f("tcp/127.0.0.1:0", doc="tcp/HOST:PORT; port 0 picks a free port (printed at start, stored in "
                                          "the run's config and recording)")
+    state_batch: int = _f(10, lo=1, hi=100, doc="ticks of the robots' 1 kHz state and truth streams sent in one "
+                          "message (every sample kept; a batch goes out at once when a camera exposure ends; "
+                          "1: every sample alone)")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -44,7 +44,14 @@ from rt_pipeline.errors import RecordingError, WireError
 from rt_pipeline.io.files import NotRegularFileError, open_regular
 from rt_pipeline.io.mcap_writer import MAGIC as MCAP_MAGIC
 from rt_pipeline.io.mcap_writer import McapWriter
-from rt_pipeline.wire.messages import FrameHeader, RobotState, decode, robot_state_values
+from rt_pipeline.wire.messages import (
+    FrameHeader,
+    RobotState,
+    decode,
+    robot_state_values,
+    robot_states_in,
+    split_robot_states,
+)
 
 if TYPE_CHECKING:
     import numpy as np
@@ -199,7 +206,15 @@ class Recorder:
         return channel
 
     def add(self, key: str, data: bytes, log_time_ns: int) -> None:
-        """Record one encoded message received at ``log_time_ns``; undecodable bytes are counted, not fatal."""
+        """Record one payload received at ``log_time_ns``: an encoded message, or a batch of RobotStates (each
+        recorded as its own message); undecodable bytes are counted, not fatal."""
+        if data[:1] == _ROBOT_STATE_TYPE and robot_states_in(data) > 1:
+            for message in split_robot_states(data):
+                self._add_one(key, message, log_time_ns)
+            return
+        self._add_one(key, data, log_time_ns)
+
+    def _add_one(self, key: str, data: bytes, log_time_ns: int) -> None:
         if data[:1] == _ROBOT_STATE_TYPE:  # most messages: straight to the record, without the message object
             try:
                 seq, t, q, qd, position, orientation = robot_state_values(data)
@@ -294,6 +309,11 @@ class RecorderProcess:
         self._sender.start()
         self._send(("open", config, run))
 
+    @property
+    def pid(self) -> int:
+        """The writer process's PID."""
+        return self._proc.pid
+
     def _send(self, item: tuple) -> None:
         if self._error is not None:
             raise RuntimeError(f"{self.path}: the recorder process is gone ({self._error})")
@@ -321,8 +341,9 @@ class RecorderProcess:
         self._queue.join()
 
     def add(self, key: str, data: bytes, log_time_ns: int) -> None:
+        """Hand over one payload; ``counts`` counts what the file will hold (each RobotState of a batch)."""
         self._batch.append((key, data, log_time_ns))
-        self.counts[key] += 1
+        self.counts[key] += (robot_states_in(data) or 1) if data[:1] == _ROBOT_STATE_TYPE else 1
         if len(self._batch) >= self._batch_size:
             self.flush()
 

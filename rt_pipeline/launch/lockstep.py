@@ -150,6 +150,8 @@ class _GatedComponent:
         self.start = component.start_time_ns
         self.end = component.end_time_ns if end_ns is None else min(component.end_time_ns, end_ns)
         self.epoch = epoch_ns
+        # a device's flush (its batched samples) once it has ended; the workstation's comes after the run
+        self._flush = getattr(component, "flush", None) if end_ns is not None else None
         if hasattr(component, "epoch_ns"):
             component.epoch_ns = epoch_ns
 
@@ -157,3 +159,6 @@ class _GatedComponent:
         t = t_ns - self.epoch
         if self.start <= t <= self.end:
             self.c.step(t)
+        elif t > self.end and self._flush is not None:
+            self._flush()  # the component's end, as a process's loop ends: what it holds (batched samples)
+            self._flush = None

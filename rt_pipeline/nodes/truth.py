@@ -14,6 +14,15 @@ from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import VERSION, RobotState
 
 
+def _message_size(payload: bytes) -> int:
+    """The size of each RobotState in a payload of them back to back (by the first one's joint count), 0 when
+    the payload is not a whole number of them."""
+    if len(payload) < 15 or payload[14] > 16:
+        return 0
+    size = 71 + 16 * payload[14]  # header 14, joint count 1, then 2 n + 7 doubles
+    return size if len(payload) % size == 0 else 0
+
+
 def quaternion_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices (n, 3, 3) from (n, 4) quaternions (w, x, y, z)."""
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
@@ -63,13 +72,14 @@ class TruthLog:
     def _decode(self, raw: list[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t_ns, position (n, 3), orientation (n, 4)) of the RobotState messages in ``raw``, by time."""
         ts, ps, qs = [], [], []
-        for size in sorted({len(b) for b in raw}):
-            group = [b for b in raw if len(b) == size]
+        sizes = [_message_size(b) for b in raw]  # a payload holds one RobotState or a batch of them (WIRE.md)
+        for size in sorted(set(sizes)):
+            group = [b for b, n in zip(raw, sizes, strict=True) if n == size]
+            if size == 0:
+                self.bad += len(group)
+                continue
             a = np.frombuffer(b"".join(group), np.uint8).reshape(-1, size)
             doubles = (size - 15) // 8  # header (14), joint count n (1), then 2 n + 7 doubles
-            if size < 15 + 56 or (size - 15) % 8:
-                self.bad += len(a)
-                continue
             good = (a[:, 0] == RobotState.TYPE) & (a[:, 1] == VERSION) & (2 * a[:, 14].astype(int) + 7 == doubles)
             self.bad += int(np.count_nonzero(~good))
             a = a[good]

@@ -26,6 +26,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
+
 from rt_pipeline.core.observers.interface import Estimator, ObserverStatus
 from rt_pipeline.core.observers.velocity_buffer import VelocityBuffer
 from rt_pipeline.errors import UserError
@@ -271,6 +273,8 @@ def run(cfg: ExperimentConfig, bus, serial_url: str, wrap_inputs: InputWrapper |
     ``wrap_inputs(frames, velocities, cfg)`` may wrap the inputs (fault injection). Returns the exit status."""
     stop = {"flag": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__("flag", True))
+    if cfg.realtime.opencv_threads:
+        cv2.setNumThreads(cfg.realtime.opencv_threads)  # the tracker's pyramids: OpenCV's idle workers spin
     reader = SerialReader(serial_url, baudrate=cfg.link.baudrate,
                           max_abs=(cfg.link.max_speed_mps, cfg.link.max_rate_radps)).start()
     try:

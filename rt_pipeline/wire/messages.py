@@ -292,6 +292,43 @@ def robot_state_time(data: bytes) -> int:
     return t
 
 
+def split_robot_states(data: bytes) -> list[bytes]:
+    """The RobotState messages of one payload of a 1 kHz stream: a single message, or a batch of them back to
+    back, oldest first (``bus.state_batch``; docs/WIRE.md). Each is checked as ``robot_state_time`` checks one;
+    ``WireError`` unless the whole payload is RobotStates."""
+    out = []
+    offset, end = 0, len(data)
+    while offset < end:
+        if end - offset <= _HEADER.size:
+            raise WireError(f"{end - offset} bytes after {len(out)} RobotStates: not a whole RobotState")
+        n = data[offset + _HEADER.size]
+        size = _ROBOT_STATE[n].size if n <= 16 else end + 1
+        if offset + size > end:
+            raise WireError(f"a RobotState of {end - offset} bytes does not match its joint count")
+        message = data[offset:offset + size]
+        robot_state_time(message)
+        out.append(message)
+        offset += size
+    if not out:
+        raise WireError("an empty payload is not a RobotState")
+    return out
+
+
+def robot_states_in(data: bytes) -> int:
+    """How many RobotStates a payload holds (``split_robot_states``), 0 if it is not one or a batch of them;
+    cheap: each message's header is looked at, none is copied."""
+    offset, end, count = 0, len(data), 0
+    while offset < end:
+        if end - offset <= _HEADER.size or data[offset] != RobotState.TYPE or data[offset + 1] != VERSION:
+            return 0
+        n = data[offset + _HEADER.size]
+        if n > 16:
+            return 0
+        offset += _ROBOT_STATE[n].size
+        count += 1
+    return count if offset == end else 0
+
+
 def robot_state_values(data: bytes) -> tuple[int, int, tuple[float, ...], tuple[float, ...], Vec3,
                                              tuple[float, float, float, float]]:
     """(seq, sample_time_ns, q, qd, position, orientation) of an encoded RobotState in one unpack, without the

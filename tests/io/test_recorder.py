@@ -116,3 +116,22 @@ def test_a_file_cut_short_reads_every_message_before_the_cut(tmp_path):
     assert 0 < len(states) < len(full.topics["rtp/puma/state"])
     assert states == full.topics["rtp/puma/state"][: len(states)]
     assert part.log_times["rtp/puma/state"] == full.log_times["rtp/puma/state"][: len(states)]
+
+
+def test_a_batch_of_robot_states_is_recorded_sample_by_sample_and_counted_so(tmp_path):
+    singles = [(k, d, t) for k, d, t in _messages(100) if k == "rtp/puma/state" and d[:1] == b"\x01"][:100]
+    batches = [b"".join(d for _, d, _ in singles[i:i + 10]) for i in range(0, 100, 10)]
+    one_by_one, batched = tmp_path / "single.mcap", tmp_path / "batched.mcap"
+    rec = RecorderProcess(one_by_one)
+    for key, data, _ in singles:
+        rec.add(key, data, 5)
+    rec.close()
+    rec = RecorderProcess(batched)
+    for data in batches:
+        rec.add("rtp/puma/state", data, 5)
+    rec.add("rtp/puma/state", batches[0] + b"\x00", 6)  # not a whole batch: kept as one raw message
+    rec.close()
+    assert rec.counts["rtp/puma/state"] == 101 and rec.bad == 1
+    a, b = read_recording(one_by_one), read_recording(batched)
+    assert b.topics["rtp/puma/state"][:100] == a.topics["rtp/puma/state"]
+    assert b.topics["rtp/puma/state"][100]["type"] == "raw"

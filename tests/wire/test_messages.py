@@ -23,6 +23,8 @@ from rt_pipeline.wire.messages import (
     encode_robot_state,
     peek_header,
     robot_state_time,
+    robot_states_in,
+    split_robot_states,
 )
 
 f64 = st.floats(allow_nan=False, width=64)
@@ -145,3 +147,21 @@ def test_sequence_numbers_wrap_at_2_to_the_32() -> None:
     state = decode(encode_robot_state(2**32 + 5, 1, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)))
     velocity = decode(CameraVelocity(2**32 + 7, 1, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)).encode())
     assert (state.seq, velocity.seq) == (5, 7)
+
+
+@given(st.lists(robot_states(), min_size=1, max_size=12))
+def test_a_batch_of_robot_states_splits_into_its_messages_in_order(states):
+    encoded = [s.encode() for s in states]
+    payload = b"".join(encoded)
+    assert split_robot_states(payload) == encoded
+    assert robot_states_in(payload) == len(states)
+    assert [decode(m) for m in split_robot_states(payload)] == states
+
+
+def test_a_batch_with_a_bad_message_or_trailing_bytes_is_refused():
+    good = RobotState(1, 2, (0.1,) * 6, (0.2,) * 6, (1.0, 2.0, 3.0), (1.0, 0.0, 0.0, 0.0)).encode()
+    health = Health(seq=1, sample_time_ns=2, state=ProcessState.RUNNING).encode()
+    for bad in (good + b"\x01", good + good[:-1], good + health, b"", good[:10]):
+        with pytest.raises(WireError):
+            split_robot_states(bad)
+        assert robot_states_in(bad) == 0

@@ -1,0 +1,89 @@
+"""Linux real-time set-up of a process, each measure applied when permitted and reported in one line when not.
+
+- **CPU wake-up latency** (``CpuLatencyRequest``): a PM QoS request on ``/dev/cpu_dma_latency``, held while the
+  file stays open. With 0 written the kernel keeps idle cores out of deep C-states (and a guest out of long
+  halts), so a timer wakes a sleeping 1 kHz loop within tens of microseconds instead of up to milliseconds; this
+  is what cyclictest does by default and what real-time Linux guides prescribe. The cost is power, for the run.
+- **Memory locking** (``lock_memory``): ``mlockall(MCL_CURRENT | MCL_FUTURE)``, so that no page of the loop's
+  process is paged out or faulted in lazily mid-loop.
+
+Both need root or the matching capability (CAP_SYS_NICE is not enough for the first: the device file is root's
+by default; CAP_IPC_LOCK or a high RLIMIT_MEMLOCK for the second).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import struct
+
+CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+class CpuLatencyRequest:
+    """Holds a PM QoS CPU latency request of ``latency_us`` (0: the shallowest idle state) until ``close()``.
+
+    ``active`` says whether it is held; ``note`` says why not, in one line, when it is not. A negative latency
+    makes no request (``realtime.cpu_latency_us = -1``)."""
+
+    def __init__(self, latency_us: int, path: str = CPU_DMA_LATENCY) -> None:
+        self.latency_us = int(latency_us)
+        self._fd: int | None = None
+        self.note = ""
+        if self.latency_us < 0:
+            return
+        try:
+            fd = os.open(path, os.O_WRONLY)
+        except OSError as exc:
+            self.note = (f"CPU latency request ({self.latency_us} us) not made: {path}: {exc.strerror}; wake-ups "
+                         "from idle may be late by up to milliseconds (realtime.cpu_latency_us)")
+            return
+        try:
+            os.write(fd, struct.pack("<i", self.latency_us))
+        except OSError as exc:
+            os.close(fd)
+            self.note = f"CPU latency request ({self.latency_us} us) refused by {path}: {exc.strerror}"
+            return
+        self._fd = fd
+
+    @property
+    def active(self) -> bool:
+        return self._fd is not None
+
+    def close(self) -> None:
+        """Withdraw the request (closing the file withdraws it; so does the process's exit)."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> CpuLatencyRequest:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def current_cpu_latency_us(path: str = CPU_DMA_LATENCY) -> int | None:
+    """The latency the kernel now grants (the smallest request held, machine-wide; 2000000000 for none), None
+    where it cannot be read."""
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(4)
+    except OSError:
+        return None
+    return struct.unpack("<i", data)[0] if len(data) == 4 else None
+
+
+def lock_memory() -> list[str]:
+    """``mlockall`` for the calling process; notes on what was not done."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+            err = ctypes.get_errno()
+            return [f"memory not locked (mlockall: {os.strerror(err)}); a page fault can delay a tick "
+                    "(realtime.lock_memory)"]
+    except (OSError, AttributeError):
+        return ["memory not locked (no mlockall on this OS)"]
+    return []
