@@ -7,7 +7,7 @@
     rtp calibrate CSV | --from-recording LOG [--points encoders|truth] [--write-csv OUT.csv]
     rtp reproduce [--estimators lmi,thesis] [--mode lockstep|realtime] [--seeds N] [--sets A,B]
     rtp compare [--estimators thesis,lmi,scheduled,riccati,ekf] [--seeds N] [--sets A,B] [--kc KC]
-    rtp bench [CONFIG] | rtp soak [CONFIG] | rtp list
+    rtp bench [CONFIG] | rtp soak [CONFIG] | rtp doctor [CONFIG] [--seconds S] | rtp list
 
 Estimator names are those of ``observer.estimator`` (``rt_pipeline.experiment.estimators``). Every error the
 user can cause (``rt_pipeline.errors.UserError``: a bad config, command line or file, an infeasible design) ends
@@ -651,6 +651,20 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return _exit_status(verdict, args.accept_degraded)
 
 
+def cmd_doctor(args: argparse.Namespace) -> int:
+    from rt_pipeline.launch.doctor import diagnose, print_diagnosis  # lazy (module docstring)
+
+    cfg = load_config(args.config)
+    print(f"probing this host for {args.seconds:g} s per loop probe (SCHED_FIFO {cfg.realtime.fifo_priority}, "
+          f"PM QoS {cfg.realtime.cpu_latency_us} us, from {cfg.source})", flush=True)
+    diagnosis = diagnose(args.seconds, cfg.realtime.fifo_priority, cfg.realtime.cpu_latency_us)
+    print_diagnosis(diagnosis)
+    if args.json:
+        _write_json(args.json, diagnosis.to_dict())
+        print(f"json: {args.json}")
+    return {"ready": 0, "usable": 3}.get(diagnosis.verdict, EXIT_FAILED)
+
+
 def _recording_verdict(path: Path):
     """The verdict of a recorded run (``study.verdict``), as ``rtp report`` gives it."""
     # lazy (module docstring): the recording's reader and the analysis
@@ -790,6 +804,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.add_argument("--accept-degraded", action="store_true", help=ACCEPT_HELP)
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("doctor", help="check this host for real-time runs: steal, idle states, PM QoS, "
+                       "SCHED_FIFO, RT throttling and a bare 1 kHz loop probe; exit 0 ready, 3 usable, 1 not ready")
+    p.add_argument("config", nargs="?", default=None, help=config_help + " (its realtime section is probed)")
+    p.add_argument("--seconds", type=_duration, default=10.0, help="length of each loop probe (default 10)")
+    p.add_argument("--json", metavar="PATH", type=_out_file, help="write the checks and probes as JSON")
+    p.set_defaults(func=cmd_doctor)
 
     p = sub.add_parser("soak", help="the real-time pipeline under seeded random faults; checks the books")
     p.add_argument("config", nargs="?", default=None, help=config_help)

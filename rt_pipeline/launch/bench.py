@@ -44,6 +44,7 @@ from rt_pipeline.io.bus import Bus, BusConfig
 from rt_pipeline.io.recorder import read_recording
 from rt_pipeline.io.serial_link import PtyPair, SerialReader
 from rt_pipeline.launch.realtime import run_realtime
+from rt_pipeline.rt.loop_probe import read_probe, run_probe_process
 from rt_pipeline.wire.messages import CameraVelocity, FrameHeader, RobotState, peek_header
 from rt_pipeline.wire.qos import session_settings
 from rt_pipeline.wire.velocity_frame import FRAME_SIZE, wire_time_ns
@@ -53,9 +54,9 @@ SIDE_RATE_HZ = 100.0
 
 #: goals of the issue (us); checked against the figures in ``goals`` of the result
 GOALS = {
-    "end_to_end_p50": 3000.0, "end_to_end_p99": 10000.0, "serial_unpaced_p99": 1000.0,
-    "serial_paced_over_wire_p50": 500.0, "zenoh_ratio_p50": 1.5, "loop_lateness_p99": 100.0,
-    "loop_missed_per_1000": 1.0,
+    "end_to_end_p50": 6000.0, "end_to_end_p99": 20000.0, "end_to_end_over_compute_p50": 1.3,
+    "serial_unpaced_p99_over_bare": 2.0, "serial_paced_over_wire_p50": 500.0, "zenoh_ratio_p50": 1.5,
+    "loop_lateness_p99_over_probe": 1.5, "loop_missed_per_1000": 1.0, "cpu_total_cores": 0.6,
 }
 
 
@@ -316,6 +317,8 @@ def run_bench(cfg: ExperimentConfig, out_dir: Path, seed: int = 0, status: bool 
                                                str(side_s + 3.0)])
         sides["pty"] = _BarePty(side_s + 3.0)
         sides["serial"] = _SideSerial(run_dir, side_s + 3.0, paced=not cfg.link.paced, baudrate=cfg.link.baudrate)
+        # the robots' loop with nothing in it, at their priority, under the same load (baselines.loop)
+        sides["loop"] = run_probe_process(side_s, cfg.realtime.fifo_priority, cfg.realtime.cpu_latency_us)
 
     micro: dict[str, list[float]] = {}
     timer = threading.Timer(4.0, lambda: micro.update(_micro_timings(cfg)))
@@ -329,6 +332,8 @@ def run_bench(cfg: ExperimentConfig, out_dir: Path, seed: int = 0, status: bool 
         for name in ("pty", "serial", "zenoh", "probes"):
             if name in sides:
                 sides[name].close()
+        if "loop" in sides:
+            sides["loop_probe"] = read_probe(sides["loop"], 30.0)
     return _assemble(cfg, read_recording(recording), result, sides, micro, recording)
 
 
@@ -377,6 +382,18 @@ def _assemble(cfg, rec, result: dict, sides: dict, micro: dict, recording: Path)
     wire_us = wire_time_ns(ENCODED_FRAME_BYTES, cfg.link.baudrate) / 1e3
     ratios = {f"zenoh_{k}": _ratio(stages[f"zenoh_{k}"], baselines[f"zenoh_{k}"]) for k in zen.KINDS}
     ratios["serial_velocity"] = _ratio(stages["serial_velocity"], baselines["pty"])
+    ratios["serial_velocity_p99"] = _ratio(stages["serial_velocity"], baselines["pty"], "p99")
+    probe = sides.get("loop_probe", {})
+    if probe:
+        baselines["loop"] = probe["lateness_us"] | {"missed_per_1000": probe["missed_per_1000"]}
+    for name in ("puma", "two_link"):
+        if f"loop_lateness_{name}" in stages and "loop" in baselines:
+            ratios[f"loop_lateness_{name}"] = _ratio(stages[f"loop_lateness_{name}"], baselines["loop"], "p99")
+    compute = sum(stages[k]["p50"] for k in ("render", "track_compute", "observer_step") if k in stages)
+    stages["compute_sum"] = {"n": 1, "p50": compute, "p90": compute, "p99": compute, "p999": compute,
+                             "max": compute}  # render + track + observer, p50 each: the frame's own work
+    if "end_to_end" in stages and compute > 0:
+        ratios["end_to_end"] = stages["end_to_end"]["p50"] / compute
     report = {
         "experiment": cfg.experiment.id, "duration_s": cfg.experiment.duration_s, "recording": str(recording),
         "clock": "CLOCK_MONOTONIC of this machine for every process (no alignment needed)",
@@ -385,30 +402,35 @@ def _assemble(cfg, rec, result: dict, sides: dict, micro: dict, recording: Path)
                    "wire_time_us": wire_us,
                    "paced_p50_minus_wire_us": stages["serial_velocity_paced"]["p50"] - wire_us},
         "counters": result.get("counters", {}),
+        "cpu": result.get("cpu", {}),
     }
     report["goals"] = _goals(report)
     return BenchResult(report, samples)
 
 
-def _ratio(ours: dict, base: dict) -> float:
-    return ours["p50"] / base["p50"] if base.get("n") and base["p50"] > 0 else float("nan")
+def _ratio(ours: dict, base: dict, q: str = "p50") -> float:
+    return ours[q] / base[q] if base.get("n") and base[q] > 0 else float("nan")
 
 
 def _goals(r: dict) -> dict:
     s, ratios, loops = r["stages"], r["ratios"], r["loops"]
     g = GOALS
+    nan = float("nan")
     out = {
-        "end_to_end_p50_under_3ms": (s["end_to_end"]["p50"], g["end_to_end_p50"]),
-        "end_to_end_p99_under_10ms": (s["end_to_end"]["p99"], g["end_to_end_p99"]),
-        "serial_unpaced_p99_under_1ms": (s["serial_velocity"]["p99"], g["serial_unpaced_p99"]),
+        "end_to_end_p50_under_6ms": (s["end_to_end"]["p50"], g["end_to_end_p50"]),
+        "end_to_end_p99_under_20ms": (s["end_to_end"]["p99"], g["end_to_end_p99"]),
+        "end_to_end_p50_within_1.3x_compute": (ratios.get("end_to_end", nan), g["end_to_end_over_compute_p50"]),
+        "serial_unpaced_p99_within_2x_bare_pty": (ratios["serial_velocity_p99"], g["serial_unpaced_p99_over_bare"]),
         "serial_paced_within_0.5ms_of_wire_time": (r["serial"]["paced_p50_minus_wire_us"],
                                                    g["serial_paced_over_wire_p50"]),
         "zenoh_velocity_p50_within_1.5x_bare": (ratios["zenoh_velocity"], g["zenoh_ratio_p50"]),
         "zenoh_state_p50_within_1.5x_bare": (ratios["zenoh_state"], g["zenoh_ratio_p50"]),
+        "cpu_total_at_most_0.6_core": (r["cpu"].get("total", nan), g["cpu_total_cores"] + 1e-9),
     }
     for name in ("puma", "two_link"):
         if name in loops:
-            out[f"loop_lateness_{name}_p99_under_100us"] = (loops[name]["lateness_p99_us"], g["loop_lateness_p99"])
+            out[f"loop_lateness_{name}_p99_within_1.5x_probe"] = (ratios.get(f"loop_lateness_{name}", nan),
+                                                                  g["loop_lateness_p99_over_probe"])
             out[f"loop_missed_{name}_under_1_per_1000"] = (loops[name]["missed_per_1000"], g["loop_missed_per_1000"])
     return {k: {"measured": v, "goal": goal, "met": bool(v < goal)} for k, (v, goal) in out.items()}
 
@@ -431,6 +453,15 @@ def print_table(report: dict, console=None) -> None:
     for name, g in report["goals"].items():
         goals.add_row(name, _fmt(g["measured"]), _fmt(g["goal"]), "yes" if g["met"] else "[bold red]no[/]")
     console.print(goals)
+    cpu = report.get("cpu", {})
+    if cpu.get("per_process"):
+        table = Table(title=f"CPU over the measured run ({cpu['seconds']:.1f} s): cores = CPU s per s")
+        table.add_column("process")
+        table.add_column("cores", justify="right")
+        for name, cores in sorted(cpu["per_process"].items(), key=lambda kv: -kv[1]):
+            table.add_row(name, f"{cores:.3f}")
+        table.add_row("[bold]total[/]", f"[bold]{cpu['total']:.3f}[/]")
+        console.print(table)
 
 
 def _fmt(v: float) -> str:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import subprocess
 import sys
 import threading
@@ -29,6 +30,7 @@ from rt_pipeline.io.recorder import RecorderProcess
 from rt_pipeline.io.serial_link import PtyPair
 from rt_pipeline.launch.devices import DEVICE_ORDER
 from rt_pipeline.nodes.workstation import MODULE as WORKSTATION
+from rt_pipeline.rt.host import CpuLatencyRequest
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import Health, ProcessState, decode
 
@@ -38,6 +40,46 @@ SILENT_FACTOR = 6
 SLOW_FACTOR = 6
 #: ... and before its loop's first tick has ended (one-time costs, the start of every process at t0) this many
 FIRST_TICK_SLOW_FACTOR = 18
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """CPU time (user + system, every thread) a process has used so far, None once it has gone (Linux /proc)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = stat.rpartition(")")[2].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+class _CpuMeter:
+    """CPU seconds per second of the run per process: ``start()`` at t0, ``stop()`` before the stop command."""
+
+    def __init__(self) -> None:
+        self.pids: dict[str, int] = {}
+        self._start: dict[str, float] = {}
+        self._t0 = self._t1 = 0.0
+        self.used: dict[str, float] = {}
+
+    def start(self, pids: dict[str, int]) -> None:
+        self.pids = pids
+        self._t0 = time.monotonic()
+        self._start = {n: c for n, pid in pids.items() if (c := cpu_seconds(pid)) is not None}
+
+    def stop(self) -> None:
+        if not self._start or self.used:
+            return
+        self._t1 = time.monotonic()
+        self.used = {n: c - self._start[n] for n, pid in self.pids.items()
+                     if n in self._start and (c := cpu_seconds(pid)) is not None}
+
+    def report(self) -> dict:
+        """{"per_process": {name: cores}, "total": cores, "seconds": s}: cores = CPU s per s of the run."""
+        span = self._t1 - self._t0
+        if not self.used or span <= 0:
+            return {}
+        per = {n: round(u / span, 4) for n, u in self.used.items()}
+        return {"per_process": per, "total": round(sum(per.values()), 4), "seconds": round(span, 3)}
 
 
 def _process_state(pid: int) -> str:
@@ -201,6 +243,9 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
         bus = Bus(BusConfig(listen=(hub,)))
     except Exception as exc:  # zenoh raises its own error type for an endpoint it cannot listen on
         raise LaunchError(f"cannot open the bus hub on {hub} (bus.hub): {exc}") from None
+    latency = CpuLatencyRequest(cfg.realtime.cpu_latency_us)  # for the whole run, every process's wake-ups
+    if latency.note:
+        print(f"rtp run: {latency.note}", file=sys.stderr, flush=True)
     puma_end, workstation_end, pty = _serial_ends(cfg, run_dir)
     print(f"rtp run: bus hub {hub}; serial: workstation {workstation_end}, PUMA "
           f"{puma_end or '(external, not opened here)'}; run config {resolved}", file=sys.stderr, flush=True)
@@ -233,6 +278,7 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
     faults: list[dict] = []
     watch: _FaultWatch | None = None
     states: dict[str, Health] = {}
+    cpu = _CpuMeter()
     try:
         for device in DEVICE_ORDER:
             module = getattr(cfg.devices, device)
@@ -285,11 +331,18 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
         control.put(json.dumps({"command": "start", "t0_ns": t0}).encode())
         watch.watch_all()  # from now on every process reports at 10 Hz until it stops
         end = t0 + round((cfg.experiment.duration_s + 3.0) * 1e9)
+        measured_end = t0 + round(cfg.experiment.duration_s * 1e9)
         line = _StatusLine(status)
         next_status = 0.0
         while time.monotonic_ns() < end:
             poll_health()
             check_processes(allow_continue=True)
+            now_ns = time.monotonic_ns()
+            if not cpu.pids and now_ns >= t0:  # the measured run: t0 to its end, pre- and post-rolls left out
+                cpu.start({p.name: p.popen.pid for p in processes} | {"recorder": recorder.pid,
+                                                                     "launcher": os.getpid()})
+            elif now_ns >= measured_end:
+                cpu.stop()
             if all(p.popen.poll() is not None or p.name in watch.faulted for p in processes
                    if p.name != "workstation") and time.monotonic_ns() > t0 + round(cfg.experiment.duration_s * 1e9):
                 break
@@ -304,6 +357,7 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
     except LaunchError as exc:
         failure = exc
     finally:
+        cpu.stop()
         control.put(json.dumps({"command": "stop"}).encode())
         for p in processes:
             if watch is not None and p.name in watch.hung:
@@ -326,15 +380,20 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
                                           "estimator": cfg.observer.estimator, "hub": hub,
                                           "serial": {"workstation": workstation_end, "puma": puma_end,
                                                      "relay_dropped": dict(pty.dropped) if pty else {}},
+                                          "cpu_latency_request_us": cfg.realtime.cpu_latency_us
+                                          if latency.active else None,
+                                          "cpu": cpu.report(),
                                           "t0_ns": locals().get("t0", 0), "loops": loops, "counters": counters,
                                           "failure": str(failure) if failure else "", "faults": faults})
         recorder.close()
         bus.close()
+        latency.close()
         if pty is not None:
             pty.close()
     if failure is not None:
         raise failure
     return {"recording": str(recording), "loops": loops, "counters": counters, "faults": faults,
+            "cpu": cpu.report(),
             "recorded_counts": dict(recorder.counts),
             "process_stats": _process_stats(run_dir)}
 

@@ -75,6 +75,7 @@ class RunAnalysis:
     serial: dict
     loops: dict
     recording: str
+    cpu: dict  # real time: CPU s per s of the measured run, per process and in total (empty in lockstep)
     latency_us: dict
     flags: np.ndarray
     verdict: Verdict
@@ -115,7 +116,7 @@ class RunAnalysis:
             "tracking_rms_px": self.tracking_rms_px, "velocity_rms_mps": self.velocity_rms_mps,
             "frames": self.frames, "velocity_messages": self.velocity_messages,
             "degraded_frames": self.degraded_frames, "serial": self.serial, "loops": self.loops,
-            "latency_us": self.latency_us,
+            "cpu": self.cpu, "latency_us": self.latency_us,
             "prediction": self.prediction.to_dict() if self.prediction else None,
             "truncated": self.truncated, "recording": self.recording,
         }
@@ -187,8 +188,8 @@ def analyse(rec: Recording, prediction: ConvergencePrediction | None = None) -> 
         thesis_rms_m=tuple(config.thesis.rms_m) if config.thesis else None, tracking_rms_px=tracking_rms,
         velocity_rms_mps=velocity_rms, frames=frames, velocity_messages=velocity_messages,
         degraded_frames=degraded, serial=serial, loops=loops, recording=str(rec.path), latency_us=latency_us,
-        flags=flags, verdict=judge(facts, config.verdict), prediction=prediction, prediction_note=note,
-        truncated=truncated,
+        cpu=run.get("cpu", {}), flags=flags, verdict=judge(facts, config.verdict), prediction=prediction,
+        prediction_note=note, truncated=truncated,
     )
 
 
@@ -270,6 +271,10 @@ def report_text(analysis: RunAnalysis) -> str:
     for name, loop in sorted(s["loops"].items()):
         if loop.get("missed"):
             lines.append(f"{name} loop: missed {loop['missed']} of {loop.get('ticks', 0)} periods")
+    if s["cpu"].get("per_process"):
+        per = s["cpu"]["per_process"]
+        lines.append(f"CPU (cores, over the measured run): total {s['cpu']['total']:.2f}; " + ", ".join(
+            f"{name} {per[name]:.2f}" for name in sorted(per, key=per.get, reverse=True)))
     lat = s["latency_us"]
     if lat and s["mode"] == "realtime":
         lines.append("latency (us, p50 / p99): " + ", ".join(

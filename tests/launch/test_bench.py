@@ -50,5 +50,17 @@ def test_rtp_bench_writes_every_stage_baseline_ratio_and_loop(tmp_path):
             "pty" if name == "serial_velocity" else name]["p50"])
     for device in ("puma", "two_link"):
         assert report["loops"][device]["ticks"] > 4000 and report["loops"][device]["missed"] >= 0
+        assert report["ratios"][f"loop_lateness_{device}"] == pytest.approx(
+            stages[f"loop_lateness_{device}"]["p99"] / report["baselines"]["loop"]["p99"])
+    assert report["baselines"]["loop"]["n"] > 4000  # the bare loop probe ran beside the pipeline
+    assert report["ratios"]["serial_velocity_p99"] == pytest.approx(
+        stages["serial_velocity"]["p99"] / report["baselines"]["pty"]["p99"])
+    compute = stages["render"]["p50"] + stages["track_compute"]["p50"] + stages["observer_step"]["p50"]
+    assert report["ratios"]["end_to_end"] == pytest.approx(stages["end_to_end"]["p50"] / compute)
+    cpu = report["cpu"]
+    assert set(cpu["per_process"]) == {"puma", "two_link", "camera", "workstation", "recorder", "launcher"}
+    assert all(0 < v < 2.0 for v in cpu["per_process"].values())  # two cores: no process uses more
+    assert cpu["total"] == pytest.approx(sum(cpu["per_process"].values()), abs=1e-3)
+    assert 4.5 < cpu["seconds"] < 8.0
     assert report["goals"] and all({"measured", "goal", "met"} <= set(g) for g in report["goals"].values())
     assert png.stat().st_size > 10_000
