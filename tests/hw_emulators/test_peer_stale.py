@@ -17,14 +17,23 @@ from hw_emulators.models import puma560 as pm
 from rt_pipeline.experiment.config import load_config
 from rt_pipeline.io.bus import Bus, BusConfig, free_tcp_port
 from rt_pipeline.rt.handshake import CONTROL_KEY
-from rt_pipeline.wire.messages import Health, ProcessState, RobotState, decode
+from rt_pipeline.wire.messages import (
+    Health,
+    ProcessState,
+    RobotState,
+    decode,
+    robot_states_in,
+    split_robot_states,
+)
 
 pytestmark = pytest.mark.realtime  # wall-clock timing: `make test` runs it alone
 
 
 def _drain(sub, sink: list) -> None:
     while (sample := sub.try_recv()) is not None:
-        sink.append((time.monotonic_ns(), decode(sample.payload.to_bytes())))
+        data = sample.payload.to_bytes()
+        parts = split_robot_states(data) if robot_states_in(data) else [data]  # the truth comes in batches
+        sink.extend((time.monotonic_ns(), decode(part)) for part in parts)
 
 
 @pytest.mark.slow

@@ -17,6 +17,7 @@ from rt_pipeline.errors import LaunchError
 from rt_pipeline.experiment.config import load_config
 from rt_pipeline.io.recorder import read_recording
 from rt_pipeline.launch.realtime import run_realtime
+from rt_pipeline.wire.messages import robot_states_in
 
 pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
@@ -43,9 +44,9 @@ class _Injector(threading.Thread):
         self.due = threading.Event()
 
     def attach(self, bus, _hub: str) -> None:
-        def on_sample(_sample) -> None:
-            self.seen += 1
-            if self.seen == self.after:
+        def on_sample(sample) -> None:
+            self.seen += robot_states_in(sample.payload.to_bytes()) or 1  # a batch of 1 kHz samples counts each
+            if self.seen >= self.after:
                 self.due.set()
 
         self._sub = bus.session.declare_subscriber(_stream_key(self.device), on_sample)
