@@ -39,7 +39,7 @@ from rt_pipeline.io.serial_link import SerialReader
 from rt_pipeline.nodes.inputs import FrameRecord, ReaderVelocities, frame_input
 from rt_pipeline.rt.arrival_clock import ArrivalClock
 from rt_pipeline.rt.handshake import CONTROL_KEY, wait_for_start
-from rt_pipeline.rt.periodic import HealthReporter, freeze_heap
+from rt_pipeline.rt.periodic import HealthReporter, freeze_heap, release_free_memory
 from rt_pipeline.rt.stats import LoopStats
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import CameraVelocity, Estimate, ProcessState, WorkstationStatus
@@ -260,6 +260,8 @@ class Workstation:
 
 #: how often a running workstation reports its health and books (the launcher's hang watch)
 HEALTH_PERIOD_NS = 100_000_000
+#: how often it hands the allocator's free pages back (``rt.periodic.release_free_memory``)
+TRIM_PERIOD_NS = 1_000_000_000
 
 InputWrapper = Callable[[object, object, ExperimentConfig], tuple[object, object]]
 
@@ -299,9 +301,13 @@ def run(cfg: ExperimentConfig, bus, serial_url: str, wrap_inputs: InputWrapper |
         reporter.start()
         try:
             end = t0 + ws.end_time_ns
+            next_trim = time.monotonic_ns() + TRIM_PERIOD_NS
             while not (stop["flag"] or reporter.stop_requested) and time.monotonic_ns() < end:
                 ws.step(time.monotonic_ns() - t0)
                 loop.ticks += 1
+                if time.monotonic_ns() >= next_trim:  # RSS = what is in use, not a burst's high-water mark
+                    release_free_memory()
+                    next_trim += TRIM_PERIOD_NS
                 if hasattr(ws.frames, "wait"):
                     ws.frames.wait(0.002)  # wakes as soon as a frame arrives; velocities wait at most 2 ms
                 else:
