@@ -473,9 +473,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 # -- rtp run, report, replay -----------------------------------------------------------------------------
 def _finish_report(rec_path: Path, out_dir: Path, json_path: str | None, accept_degraded: bool,
-                   extra: dict | None = None, prediction=None) -> int:
+                   extra: dict | None = None, prediction=None, lockstep_twin: ExperimentConfig | None = None) -> int:
     """Analyse the recording, print the report and its verdict, write the figure (and the JSON); the exit
-    status is the verdict's (``study.verdict.EXIT_STATUS``; degraded is 0 with ``accept_degraded``)."""
+    status is the verdict's (``study.verdict.EXIT_STATUS``; degraded is 0 with ``accept_degraded``).
+    ``lockstep_twin``: also run this config in lockstep with the run's seed and print the real-time fidelity
+    (``study.fidelity``), in the JSON as ``fidelity``."""
     # lazy (module docstring): the recording's reader and the figure
     from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
     from rt_pipeline.study.analysis import analyse, report_text
@@ -491,8 +493,15 @@ def _finish_report(rec_path: Path, out_dir: Path, json_path: str | None, accept_
         name = f"{analysis.experiment}_{analysis.mode}_seed{analysis.seed}.png"
         figure = plot_recording(analysis, out_dir / name)
     print(f"recording: {rec_path}\nfigure: {figure if figure else 'none (no estimate to plot)'}")
+    extra = dict(extra or {})
+    if lockstep_twin is not None:
+        from rt_pipeline.study.fidelity import compare_summaries, fidelity_text, lockstep_summary  # lazy
+
+        twin = out_dir / f"{analysis.experiment}_lockstep_seed{analysis.seed}.mcap"
+        extra["fidelity"] = compare_summaries(analysis.summary(), lockstep_summary(lockstep_twin, analysis.seed, twin))
+        print(fidelity_text(extra["fidelity"]))
     if json_path:
-        _write_json(json_path, {**analysis.summary(), **(extra or {}), "figure": str(figure) if figure else None})
+        _write_json(json_path, {**analysis.summary(), **extra, "figure": str(figure) if figure else None})
     return _exit_status(analysis.verdict, accept_degraded)
 
 
@@ -552,7 +561,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             return EXIT_FAILED
     elapsed = time.perf_counter() - started
     print(f"run took {elapsed:.1f} s")
-    return _finish_report(rec_path, out_dir, args.json, args.accept_degraded, {"wall_time_s": elapsed}, prediction)
+    twin = cfg if args.compare_lockstep and args.mode == "realtime" else None
+    return _finish_report(rec_path, out_dir, args.json, args.accept_degraded, {"wall_time_s": elapsed}, prediction,
+                          twin)
 
 
 def _check_camera_source(cfg) -> None:
@@ -643,10 +654,16 @@ def cmd_bench(args: argparse.Namespace) -> int:
     print_table(result.report)
     figure = plot(result, Path(args.plot) if args.plot else out_dir / f"{cfg.experiment.id}_bench.png")
     print(f"figure: {figure}")
-    verdict = _recording_verdict(Path(result.report["recording"]))
+    from rt_pipeline.study.fidelity import compare_summaries, fidelity_text, lockstep_summary  # lazy
+
+    analysis = _recording_analysis(Path(result.report["recording"]))
+    twin = out_dir / f"{cfg.experiment.id}_bench_lockstep_seed{args.seed}.mcap"
+    fidelity = compare_summaries(analysis.summary(), lockstep_summary(cfg, args.seed, twin))
+    print(fidelity_text(fidelity))
+    verdict = analysis.verdict
     print(verdict.text())
     if args.json:
-        _write_json(args.json, {**result.report, **verdict.to_dict(), "figure": str(figure)})
+        _write_json(args.json, {**result.report, **verdict.to_dict(), "fidelity": fidelity, "figure": str(figure)})
         print(f"json: {args.json}")
     return _exit_status(verdict, args.accept_degraded)
 
@@ -665,13 +682,13 @@ def cmd_doctor(args: argparse.Namespace) -> int:
     return {"ready": 0, "usable": 3}.get(diagnosis.verdict, EXIT_FAILED)
 
 
-def _recording_verdict(path: Path):
-    """The verdict of a recorded run (``study.verdict``), as ``rtp report`` gives it."""
+def _recording_analysis(path: Path):
+    """The analysis of a recorded run (its verdict: ``study.verdict``), as ``rtp report`` gives it."""
     # lazy (module docstring): the recording's reader and the analysis
     from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
     from rt_pipeline.study.analysis import analyse
 
-    return analyse(read_recording(path, skip=(FRAME_TOPIC,))).verdict
+    return analyse(read_recording(path, skip=(FRAME_TOPIC,)))
 
 
 def cmd_soak(args: argparse.Namespace) -> int:
@@ -791,6 +808,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="PATH", type=_out_file, help="write the report as JSON")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.add_argument("--accept-degraded", action="store_true", help=ACCEPT_HELP)
+    p.add_argument("--compare-lockstep", action="store_true",
+                   help="after a real-time run, run the same config and seed in lockstep and print the sent-velocity "
+                        "error and RMS per axis side by side (real-time fidelity)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("bench", help="latency of every stage of the real-time pipeline, beside bare baselines")

@@ -62,5 +62,9 @@ def test_rtp_bench_writes_every_stage_baseline_ratio_and_loop(tmp_path):
     assert all(0 < v < 2.0 for v in cpu["per_process"].values())  # two cores: no process uses more
     assert cpu["total"] == pytest.approx(sum(cpu["per_process"].values()), abs=1e-3)
     assert 4.5 < cpu["seconds"] < 8.0
+    fidelity = report["fidelity"]  # the same config and seed in lockstep, beside the real-time run
+    assert fidelity["seed"] == 0 and set(fidelity["rms"]) == set("xyz")
+    assert fidelity["velocity_rms"]["lockstep_mps"] > 0 and fidelity["velocity_rms"]["ratio"] == pytest.approx(
+        fidelity["velocity_rms"]["realtime_mps"] / fidelity["velocity_rms"]["lockstep_mps"])
     assert report["goals"] and all({"measured", "goal", "met"} <= set(g) for g in report["goals"].values())
     assert png.stat().st_size > 10_000
