@@ -55,6 +55,10 @@ class TwoLinkStation(StationBook):
         # the fused tick's constants (the parts' own, see _control_tick_kernel)
         self._constants = (self.encoder.constants, velocity.gain, 1.0 / velocity.dt, self.controller.constants,
                            *self.plant.constants, params.arm)  # type: ignore[attr-defined]
+        # load the fused tick now (compile it, on a fresh checkout: seconds), not in a real-time loop's first tick
+        q1, q2 = (float(v) for v in self.plant.q)
+        _control_tick_kernel(q1, q2, 0.0, 0.0, q1, q2, 0.0, 0.0, False, 0.0, 0.0, *velocity.velocity, False, 0.0, 0.0,
+                             *self.controller.integral, *self._constants)
         self._init_book(config.dt)
 
     def update(self, t: float) -> None:
