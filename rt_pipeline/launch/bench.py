@@ -371,7 +371,8 @@ def _assemble(cfg, rec, result: dict, sides: dict, micro: dict, recording: Path)
             continue
         stages[f"loop_lateness_{name}"] = st["lateness_us"]
         stages[f"loop_compute_{name}"] = st["compute_us"]
-        total = st["ticks"] + st["missed"]
+        # what was due: a robot's ticks; the camera's frames, whose dropped ones are its missed (rendered + dropped)
+        total = st["rendered"] + st["dropped"] if "rendered" in st else st["ticks"] + st["missed"]
         loops[name] = {"period_us": st["period_us"], "ticks": st["ticks"], "missed": st["missed"],
                        "overruns": st["overruns"], "missed_per_1000": 1000.0 * st["missed"] / max(1, total),
                        "lateness_p99_us": st["lateness_us"]["p99"]}

@@ -373,8 +373,7 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
         time.sleep(0.2)
         stop_recording.set()
         recorder_thread.join(timeout=5.0)
-        loops = {n: {"lateness_p99_us": h.lateness_p99_us, "missed": h.missed, "ticks": h.ticks}
-                 for n, h in states.items() if n != "workstation"}
+        loops = _loops(states, _process_stats(run_dir))
         counters = _workstation_counters(run_dir / "workstation.log")
         recorder.add_metadata("rtp.run", {"mode": "realtime", "seed": seed,
                                           "estimator": cfg.observer.estimator, "hub": hub,
@@ -396,6 +395,23 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
             "cpu": cpu.report(),
             "recorded_counts": dict(recorder.counts),
             "process_stats": _process_stats(run_dir)}
+
+
+def _loops(states: dict[str, Health], stats: dict) -> dict:
+    """Each device loop's last health, and ``periods``: the work it had due, against which ``missed`` counts. A
+    robot's missed periods are of its 1 kHz ticks (ticks + missed); the camera's are frames dropped, of the frames
+    due (rendered + dropped, from its statistics line; ``unit`` "frames")."""
+    out = {}
+    for name, h in states.items():
+        if name == "workstation":
+            continue
+        loop = {"lateness_p99_us": h.lateness_p99_us, "missed": h.missed, "ticks": h.ticks,
+                "periods": h.ticks + h.missed}
+        st = stats.get(name, {})
+        if "rendered" in st and "dropped" in st:
+            loop.update(periods=int(st["rendered"]) + int(st["dropped"]), unit="frames")
+        out[name] = loop
+    return out
 
 
 def _serial_ends(cfg: ExperimentConfig, run_dir: Path) -> tuple[str, str, PtyPair | None]:

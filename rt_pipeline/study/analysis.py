@@ -270,7 +270,8 @@ def report_text(analysis: RunAnalysis) -> str:
         lines.append("degraded frames and link faults: " + ", ".join(counts))
     for name, loop in sorted(s["loops"].items()):
         if loop.get("missed"):
-            lines.append(f"{name} loop: missed {loop['missed']} of {loop.get('ticks', 0)} periods")
+            lines.append(f"{name} loop: missed {loop['missed']} of {loop.get('periods', loop.get('ticks', 0))} "
+                         f"{loop.get('unit', 'periods')}")
     if s["cpu"].get("per_process"):
         per = s["cpu"]["per_process"]
         lines.append(f"CPU (cores, over the measured run): total {s['cpu']['total']:.2f}; " + ", ".join(

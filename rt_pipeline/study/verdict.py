@@ -103,11 +103,12 @@ def _degraded(f: RunFacts, v: VerdictConfig) -> list[str]:
     if f.restarts > v.max_restarts:
         out.append(f"{f.restarts} estimator restarts (verdict.max_restarts {v.max_restarts})")
     for name, loop in sorted(f.loops.items()):
-        ticks, missed = int(loop.get("ticks", 0)), int(loop.get("missed", 0))
-        per_1000 = 1000.0 * missed / ticks if ticks else 0.0
+        missed = int(loop.get("missed", 0))
+        periods = int(loop.get("periods", loop.get("ticks", 0)))  # what was due: ticks, or the camera's frames
+        per_1000 = 1000.0 * missed / periods if periods else 0.0
         if per_1000 > v.max_missed_per_1000:
-            out.append(f"{name} loop missed {missed} of {ticks} periods ({per_1000:.1f} per 1000, above "
-                       f"verdict.max_missed_per_1000 {v.max_missed_per_1000:g})")
+            out.append(f"{name} loop missed {missed} of {periods} {loop.get('unit', 'periods')} ({per_1000:.1f} per "
+                       f"1000, above verdict.max_missed_per_1000 {v.max_missed_per_1000:g})")
     bound_us = v.max_frame_latency_periods * 1e6 / f.frame_rate_hz
     if f.frame_latency_p99_us is not None and f.frame_latency_p99_us > bound_us:
         out.append(f"frames arrived late: p99 {f.frame_latency_p99_us / 1e3:.1f} ms after exposure (above "

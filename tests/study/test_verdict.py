@@ -61,6 +61,13 @@ def test_each_limit_degrades_just_beyond_it(at_limit: dict, beyond: dict, key: s
     assert len(v.reasons) == 1 and f"verdict.{key}" in v.reasons[0]
 
 
+def test_the_cameras_dropped_frames_are_judged_against_its_frames_due_not_its_loop_ticks() -> None:
+    camera = {"missed": 3, "ticks": 105, "periods": 300, "unit": "frames"}  # 3 of 300 frames: within 10 per 1000
+    assert judge(facts(loops={"camera": camera}), LIMITS).status == OK
+    v = judge(facts(loops={"camera": camera | {"missed": 4}}), LIMITS)
+    assert v.status == DEGRADED and "camera loop missed 4 of 300 frames (13.3 per 1000" in v.reasons[0]
+
+
 def test_limits_are_the_configs() -> None:
     loose = dataclasses.replace(LIMITS, max_held_frames=100, max_restarts=5)
     assert judge(facts(held=50, restarts=2), loose).status == OK
