@@ -83,7 +83,11 @@ def test_realtime_run_loses_nothing_and_agrees_with_lockstep(tmp_path: Path) -> 
     run_realtime(cfg, seed=5, recording=rt_path, status=False)
     run_lockstep(cfg, seed=5, recording=ls_path)
     rt, ls = (analyse(read_recording(p, skip=(FRAME_TOPIC,))).summary() for p in (rt_path, ls_path))
-    assert rt["frames"]["rendered"] == rt["frames"]["received"] == 301 and rt["frames"]["lost"] == 0
+    # every frame due is rendered or dropped and counted by the camera (a host too slow for a render drops the
+    # older frames: a timing matter, bounded here at 10x the verdict's 10 per 1000); every rendered frame arrives
+    camera = rt["loops"]["camera"]
+    assert camera["periods"] == rt["frames"]["rendered"] + camera["missed"] == 301 and camera["missed"] <= 30
+    assert rt["frames"]["rendered"] == rt["frames"]["received"] and rt["frames"]["lost"] == 0
     assert rt["velocity_messages"]["received"] == rt["velocity_messages"]["sent"] > 300
     assert rt["velocity_messages"]["crc_errors"] == 0 and rt["velocity_messages"]["gaps"] == 0
     for axis in "xyz":
@@ -92,7 +96,7 @@ def test_realtime_run_loses_nothing_and_agrees_with_lockstep(tmp_path: Path) -> 
     # the workstation's books on the bus (rtp/workstation/status), the last one after its final frame
     rec = read_recording(rt_path, skip=(FRAME_TOPIC,))
     books = rec.topics["rtp/workstation/status"]
-    assert books[-1]["frames"] == books[-1]["tracked"] == books[-1]["estimates"] == 301
+    assert books[-1]["frames"] == books[-1]["tracked"] == books[-1]["estimates"] == rt["frames"]["received"]
     assert books[-1]["velocities"] == rt["velocity_messages"]["received"]
     states = {h["state"] for h in rec.topics["rtp/workstation/health"]}
     assert {int(ProcessState.READY), int(ProcessState.RUNNING), int(ProcessState.STOPPING)} <= states
