@@ -264,6 +264,9 @@ class LinkConfig:
     sample_clock: str = _f("arrival", choices=("arrival", "sender"),
                            doc="arrival: place each sample on the workstation's clock from its arrival (no clock "
                                "sync needed); sender: trust sample_time_ns as the workstation's clock")
+    sender_clock_window_s: float = _f(1.0, lo=1e-3, hi=1e6, doc="sample_clock 'sender': a sample stamped further "
+                                      "than this from its arrival on the workstation's clock is counted "
+                                      "(velocities_off_clock) and dropped, never stored")
     baudrate: int = _f(115200, lo=300, hi=4_000_000)
     paced: bool = _f(True, doc="the line takes each frame's wire time at the baud rate: the emulated PUMA holds "
                                "each frame for it (a real cable's latency); with an external sender, true for a "

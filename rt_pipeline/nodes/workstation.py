@@ -61,7 +61,7 @@ class WorkstationCounters:
     estimates: int = 0
     velocities: int = 0
     velocities_out_of_order: int = 0  # samples not after the newest one in time: not used
-    velocities_off_clock: int = 0  # samples the arrival clock could not place (stamped far off): not used
+    velocities_off_clock: int = 0  # samples stamped far off (arrival clock: unplaceable; sender: the window)
     stale_frames: int = 0  # frames whose velocity source was stale (flagged)
     stale_episodes: int = 0  # the source went stale after having worked
     recoveries: int = 0  # ... and came back
@@ -198,6 +198,7 @@ class Workstation:
         # counting a frame's wire time where the line takes it (link.paced)
         wire_ns = wire_time_ns(FRAME_SIZE, cfg.link.baudrate) if cfg.link.paced else 0
         self.arrival_clock = ArrivalClock(wire_ns) if cfg.link.sample_clock == "arrival" else None
+        self._sender_window_ns = round(cfg.link.sender_clock_window_s * 1e9)
         self.estimate_pub = bus.publisher(keys.ESTIMATE)
         self.velocity_pub = bus.publisher(keys.WORKSTATION_VELOCITY)
         # (t, pixel, x_hat, position, quality, status) of the newest frames (all of a run of an hour or less)
@@ -212,6 +213,9 @@ class Workstation:
                     self.counters.velocities_off_clock += 1
                     continue
                 sample = dataclasses.replace(sample, sample_time_ns=placed)
+            elif abs(received - sample.sample_time_ns) > self._sender_window_ns:  # "sender": its stamp is our clock
+                self.counters.velocities_off_clock += 1  # ... and this one is far off it: never stored
+                continue
             self.estimation.add_velocity(sample)
             self.velocity_pub.put(sample.encode())
         self._pending.extend(self.frames.poll())

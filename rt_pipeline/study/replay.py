@@ -111,7 +111,7 @@ def replay(rec: Recording, estimator: str = "recorded", beta: float | None = Non
     for meta, image in rec.frames() if frames_url is None else footage:
         need = used_by_seq.get(meta["seq"], fed) if frames_url is None else used_at(meta["sample_time_ns"], fed)
         if need > fed:
-            velocities.items = [(s, 0) for s in samples[fed:need]]
+            velocities.items = [(s, s.sample_time_ns) for s in samples[fed:need]]  # at their placed times
             fed = need
             ws.step(0)
         header = FrameHeader(meta["seq"], meta["sample_time_ns"], image.shape[1], image.shape[0], image.shape[1],

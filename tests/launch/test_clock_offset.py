@@ -55,6 +55,11 @@ def test_estimates_match_the_unshifted_run_within_1_mm(unshifted: Path, tmp_path
 def test_stamps_taken_as_they_are_leave_every_frame_stale(tmp_path: Path) -> None:
     path = tmp_path / "sender.mcap"
     run_lockstep(config(OFFSET_S, "sender", duration_s=2.0), seed=2, recording=path)
-    summary = analyse(read_recording(path)).summary()
+    rec = read_recording(path)
+    summary = analyse(rec).summary()
     assert summary["verdict"] != "ok"
     assert summary["degraded_frames"]["stale"] == summary["frames"]["received"]
+    # 1000 s off the workstation's clock, beyond link.sender_clock_window_s: every sample counted, none stored
+    books = rec.run["counters"]["workstation"]
+    assert books["velocities_off_clock"] == len(rec.topics["rtp/puma/velocity"]) > 0
+    assert books["velocities"] == 0 and not rec.topics.get("rtp/workstation/velocity")
