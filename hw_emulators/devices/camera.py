@@ -38,7 +38,7 @@ from rt_pipeline.errors import WireError
 from rt_pipeline.rt.stats import Histogram
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.fault_schedule import SCENE_KINDS, parse_fault_schedule
-from rt_pipeline.wire.messages import FrameHeader, RobotState, decode, robot_state_time, split_robot_states
+from rt_pipeline.wire.messages import FrameHeader, RobotState, decode, sample_time, split_robot_states
 
 FRAME_RATE_HZ = 30.0
 #: real time: the loop's ticks per frame period (30 Hz: 3 x 11 111 111 ns is the frame period exactly)
@@ -65,7 +65,7 @@ class _History:
         self.raw: deque[bytes] = deque(maxlen=capacity)
 
     def add(self, sample_time_ns: int, data: bytes) -> None:
-        """A validated RobotState message (``robot_state_time``) with its sample time; older ones are dropped."""
+        """A validated RobotState message (``split_robot_states``) with its sample time; older ones are dropped."""
         if not self.t or sample_time_ns > self.t[-1]:
             self.t.append(sample_time_ns)
             self.raw.append(data)
@@ -220,7 +220,7 @@ class CameraDevice:
             while (sample := sub.try_recv()) is not None:
                 try:
                     for data in split_robot_states(sample.payload.to_bytes()):  # a batch of samples (WIRE.md)
-                        history.add(robot_state_time(data), data)
+                        history.add(sample_time(data), data)  # checked by the split
                 except WireError:
                     self.bad_messages += 1
 

@@ -390,11 +390,12 @@ def _assemble(cfg, rec, result: dict, sides: dict, micro: dict, recording: Path)
     for name in ("puma", "two_link"):
         if f"loop_lateness_{name}" in stages and "loop" in baselines:
             ratios[f"loop_lateness_{name}"] = _ratio(stages[f"loop_lateness_{name}"], baselines["loop"], "p99")
-    compute = sum(stages[k]["p50"] for k in ("render", "track_compute", "observer_step") if k in stages)
-    stages["compute_sum"] = {"n": 1, "p50": compute, "p90": compute, "p99": compute, "p999": compute,
-                             "max": compute}  # render + track + observer, p50 each: the frame's own work
-    if "end_to_end" in stages and compute > 0:
-        ratios["end_to_end"] = stages["end_to_end"]["p50"] / compute
+    # the frame's own work, the baseline of end to end: render + track + observer, p50 each
+    parts = [stages[k] for k in ("render", "track_compute", "observer_step") if k in stages]
+    baselines["end_to_end"] = {"n": min((st["n"] for st in parts), default=0),
+                               "p50": sum(st["p50"] for st in parts), "of": "render + track_compute + observer_step"}
+    ratios["end_to_end"] = _ratio(stages["end_to_end"], baselines["end_to_end"]) if "end_to_end" in stages \
+        else float("nan")
     report = {
         "experiment": cfg.experiment.id, "duration_s": cfg.experiment.duration_s, "recording": str(recording),
         "clock": "CLOCK_MONOTONIC of this machine for every process (no alignment needed)",
@@ -493,7 +494,7 @@ def plot(result: BenchResult, path: Path) -> Path:
     ax1.grid(True, which="both", alpha=0.3)
     ax1.legend(fontsize=8)
     rows = [(n, s) for n, s in r["stages"].items() if s["n"]] + \
-        [(f"baseline {n}", s) for n, s in r["baselines"].items() if s["n"]]
+        [(f"baseline {n}", s) for n, s in r["baselines"].items() if s["n"] and "p99" in s]  # distributions
     y = np.arange(len(rows))
     for i, (name, s) in enumerate(rows):
         colour = "grey" if name.startswith("baseline") else "C0"

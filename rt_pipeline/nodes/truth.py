@@ -11,16 +11,14 @@ from __future__ import annotations
 import numpy as np
 
 from rt_pipeline.wire import keys
-from rt_pipeline.wire.messages import VERSION, RobotState
+from rt_pipeline.wire.messages import VERSION, RobotState, robot_states_in
 
 
 def _message_size(payload: bytes) -> int:
-    """The size of each RobotState in a payload of them back to back (by the first one's joint count), 0 when
-    the payload is not a whole number of them."""
-    if len(payload) < 15 or payload[14] > 16:
-        return 0
-    size = 71 + 16 * payload[14]  # header 14, joint count 1, then 2 n + 7 doubles
-    return size if len(payload) % size == 0 else 0
+    """The size of each RobotState in a payload of them back to back, all of one joint count (a stream's), 0 when
+    the payload is not a whole number of them (``messages.robot_states_in``)."""
+    count = robot_states_in(payload)
+    return len(payload) // count if count and len(payload) % count == 0 else 0
 
 
 def quaternion_matrix(q: np.ndarray) -> np.ndarray:

@@ -9,10 +9,11 @@ as fast as the computation and exactly repeatable.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import os
 import time
 from typing import Protocol
+
+from rt_pipeline.rt.libc import libc
 
 CLOCK_MONOTONIC = 1
 TIMER_ABSTIME = 1
@@ -29,10 +30,8 @@ class _Timespec(ctypes.Structure):
 
 
 def _load_clock_nanosleep():
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        fn = libc.clock_nanosleep
-    except (OSError, AttributeError):
+    fn = getattr(libc(), "clock_nanosleep", None)
+    if fn is None:
         return None
     fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Timespec), ctypes.POINTER(_Timespec)]
     fn.restype = ctypes.c_int

@@ -14,9 +14,10 @@ by default; CAP_IPC_LOCK or a high RLIMIT_MEMLOCK for the second).
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import os
 import struct
+
+from rt_pipeline.rt.libc import libc
 
 CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
 MCL_CURRENT, MCL_FUTURE = 1, 2
@@ -78,12 +79,10 @@ def current_cpu_latency_us(path: str = CPU_DMA_LATENCY) -> int | None:
 
 def lock_memory() -> list[str]:
     """``mlockall`` for the calling process; notes on what was not done."""
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
-            err = ctypes.get_errno()
-            return [f"memory not locked (mlockall: {os.strerror(err)}); a page fault can delay a tick "
-                    "(realtime.lock_memory)"]
-    except (OSError, AttributeError):
+    mlockall = getattr(libc(), "mlockall", None)
+    if mlockall is None:
         return ["memory not locked (no mlockall on this OS)"]
+    if mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+        return [f"memory not locked (mlockall: {os.strerror(ctypes.get_errno())}); a page fault can delay a tick "
+                "(realtime.lock_memory)"]
     return []

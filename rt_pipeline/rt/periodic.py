@@ -18,7 +18,6 @@ is returned as one-line notes for the process to print.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import gc
 import os
 import threading
@@ -28,6 +27,7 @@ from dataclasses import dataclass
 
 from rt_pipeline.rt.clock import Clock, RealClock
 from rt_pipeline.rt.handshake import poll_control
+from rt_pipeline.rt.libc import libc
 from rt_pipeline.rt.stats import LoopStats
 from rt_pipeline.wire.messages import Health, ProcessState
 
@@ -58,12 +58,11 @@ def configure_current_thread(options: LoopOptions) -> list[str]:
     """Apply timer slack, SCHED_FIFO and affinity to the calling thread; return notes on what was not done."""
     notes: list[str] = []
     if options.timer_slack_ns is not None:
-        try:
-            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-            if libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(options.timer_slack_ns), 0, 0, 0) != 0:
-                notes.append(f"timer slack not set (prctl errno {ctypes.get_errno()}); wake-ups may be ~50 us late")
-        except (OSError, AttributeError):
+        prctl = getattr(libc(), "prctl", None)
+        if prctl is None:
             notes.append("timer slack not set (no prctl on this OS); wake-ups may be ~50 us late")
+        elif prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(options.timer_slack_ns), 0, 0, 0) != 0:
+            notes.append(f"timer slack not set (prctl errno {ctypes.get_errno()}); wake-ups may be ~50 us late")
     if options.cpu is not None:
         try:
             os.sched_setaffinity(0, {options.cpu})
@@ -108,22 +107,14 @@ def freeze_heap() -> None:
     gc.freeze()
 
 
-_LIBC = None
-
-
 def release_free_memory() -> bool:
     """Hand the allocator's free pages back to the system (glibc ``malloc_trim(0)``); False where there is none.
 
     glibc keeps freed memory in its heaps, and after a burst (a stall's backlog, a resized frame) a process's RSS
     stays at its high-water mark, which a leak check cannot tell from a leak. A loop with time to spare (the
     camera, between frames) calls this every second or so; it takes well under a millisecond."""
-    global _LIBC
-    try:
-        if _LIBC is None:
-            _LIBC = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        return bool(_LIBC.malloc_trim(0) >= 0)
-    except (OSError, AttributeError):
-        return False
+    trim = getattr(libc(), "malloc_trim", None)  # glibc only
+    return trim is not None and trim(0) >= 0
 
 
 class PeriodicLoop:

@@ -281,6 +281,11 @@ def peek_header(data: bytes) -> tuple[int, int, int]:
     return kind, seq, t
 
 
+def sample_time(data: bytes) -> int:
+    """The sample time of a message already checked (``split_robot_states``, ``decode``): no check again."""
+    return _HEADER.unpack_from(data)[3]
+
+
 def robot_state_time(data: bytes) -> int:
     """The sample time of an encoded RobotState, checked (type, version, length) without decoding its values;
     ``WireError`` for anything else."""
@@ -292,41 +297,34 @@ def robot_state_time(data: bytes) -> int:
     return t
 
 
+def _robot_state_ends(data: bytes) -> list[int] | None:
+    """Where each RobotState of a payload of them back to back ends, each header checked (type, version, joint
+    count, length); None unless the whole payload is RobotStates."""
+    ends, offset, end = [], 0, len(data)
+    while offset < end:
+        if end - offset <= _HEADER.size or data[offset] != RobotState.TYPE or data[offset + 1] != VERSION \
+                or data[offset + _HEADER.size] > 16:
+            return None
+        offset += _ROBOT_STATE[data[offset + _HEADER.size]].size
+        ends.append(offset)
+    return ends if ends and offset == end else None
+
+
 def split_robot_states(data: bytes) -> list[bytes]:
     """The RobotState messages of one payload of a 1 kHz stream: a single message, or a batch of them back to
-    back, oldest first (``bus.state_batch``; docs/WIRE.md). Each is checked as ``robot_state_time`` checks one;
+    back, oldest first (``bus.state_batch``; docs/WIRE.md), each checked as ``robot_state_time`` checks one;
     ``WireError`` unless the whole payload is RobotStates."""
-    out = []
-    offset, end = 0, len(data)
-    while offset < end:
-        if end - offset <= _HEADER.size:
-            raise WireError(f"{end - offset} bytes after {len(out)} RobotStates: not a whole RobotState")
-        n = data[offset + _HEADER.size]
-        size = _ROBOT_STATE[n].size if n <= 16 else end + 1
-        if offset + size > end:
-            raise WireError(f"a RobotState of {end - offset} bytes does not match its joint count")
-        message = data[offset:offset + size]
-        robot_state_time(message)
-        out.append(message)
-        offset += size
-    if not out:
-        raise WireError("an empty payload is not a RobotState")
-    return out
+    ends = _robot_state_ends(data)
+    if ends is None:
+        raise WireError(f"a payload of {len(data)} bytes that is not one or more whole RobotStates")
+    return [data[a:b] for a, b in zip([0, *ends[:-1]], ends, strict=True)]
 
 
 def robot_states_in(data: bytes) -> int:
     """How many RobotStates a payload holds (``split_robot_states``), 0 if it is not one or a batch of them;
     cheap: each message's header is looked at, none is copied."""
-    offset, end, count = 0, len(data), 0
-    while offset < end:
-        if end - offset <= _HEADER.size or data[offset] != RobotState.TYPE or data[offset + 1] != VERSION:
-            return 0
-        n = data[offset + _HEADER.size]
-        if n > 16:
-            return 0
-        offset += _ROBOT_STATE[n].size
-        count += 1
-    return count if offset == end else 0
+    ends = _robot_state_ends(data)
+    return len(ends) if ends is not None else 0
 
 
 def robot_state_values(data: bytes) -> tuple[int, int, tuple[float, ...], tuple[float, ...], Vec3,

@@ -56,6 +56,7 @@ def test_rtp_bench_writes_every_stage_baseline_ratio_and_loop(tmp_path):
     assert report["ratios"]["serial_velocity_p99"] == pytest.approx(
         stages["serial_velocity"]["p99"] / report["baselines"]["pty"]["p99"])
     compute = stages["render"]["p50"] + stages["track_compute"]["p50"] + stages["observer_step"]["p50"]
+    assert report["baselines"]["end_to_end"]["p50"] == pytest.approx(compute)
     assert report["ratios"]["end_to_end"] == pytest.approx(stages["end_to_end"]["p50"] / compute)
     cpu = report["cpu"]
     assert set(cpu["per_process"]) == {"puma", "two_link", "camera", "workstation", "recorder", "launcher"}
