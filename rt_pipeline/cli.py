@@ -493,16 +493,23 @@ def _finish_report(rec_path: Path, out_dir: Path, json_path: str | None, accept_
         name = f"{analysis.experiment}_{analysis.mode}_seed{analysis.seed}.png"
         figure = plot_recording(analysis, out_dir / name)
     print(f"recording: {rec_path}\nfigure: {figure if figure else 'none (no estimate to plot)'}")
-    extra = dict(extra or {})
+    summary, extra = analysis.summary(), dict(extra or {})
     if lockstep_twin is not None:
-        from rt_pipeline.study.fidelity import compare_summaries, fidelity_text, lockstep_summary  # lazy
-
         twin = out_dir / f"{analysis.experiment}_lockstep_seed{analysis.seed}.mcap"
-        extra["fidelity"] = compare_summaries(analysis.summary(), lockstep_summary(lockstep_twin, analysis.seed, twin))
-        print(fidelity_text(extra["fidelity"]))
+        extra["fidelity"] = _fidelity(lockstep_twin, summary, twin)
     if json_path:
-        _write_json(json_path, {**analysis.summary(), **extra, "figure": str(figure) if figure else None})
+        _write_json(json_path, {**summary, **extra, "figure": str(figure) if figure else None})
     return _exit_status(analysis.verdict, accept_degraded)
+
+
+def _fidelity(cfg: ExperimentConfig, realtime_summary: dict, recording: Path) -> dict:
+    """The same config and seed in lockstep (recorded at ``recording``) beside a real-time run's summary: the
+    fidelity figures (``study.fidelity``), printed."""
+    from rt_pipeline.study.fidelity import compare_summaries, fidelity_text, lockstep_summary  # lazy
+
+    fidelity = compare_summaries(realtime_summary, lockstep_summary(cfg, realtime_summary["seed"], recording))
+    print(fidelity_text(fidelity))
+    return fidelity
 
 
 def _exit_status(verdict, accept_degraded: bool) -> int:
@@ -654,12 +661,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     print_table(result.report)
     figure = plot(result, Path(args.plot) if args.plot else out_dir / f"{cfg.experiment.id}_bench.png")
     print(f"figure: {figure}")
-    from rt_pipeline.study.fidelity import compare_summaries, fidelity_text, lockstep_summary  # lazy
-
     analysis = _recording_analysis(Path(result.report["recording"]))
-    twin = out_dir / f"{cfg.experiment.id}_bench_lockstep_seed{args.seed}.mcap"
-    fidelity = compare_summaries(analysis.summary(), lockstep_summary(cfg, args.seed, twin))
-    print(fidelity_text(fidelity))
+    fidelity = _fidelity(cfg, analysis.summary(), out_dir / f"{cfg.experiment.id}_bench_lockstep_seed{args.seed}.mcap")
     verdict = analysis.verdict
     print(verdict.text())
     if args.json:

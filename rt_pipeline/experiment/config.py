@@ -26,6 +26,7 @@ from rt_pipeline.errors import ConfigError
 from rt_pipeline.io.files import NotRegularFileError, file_kind, open_regular
 from rt_pipeline.wire.fault_schedule import parse_fault_schedule
 from rt_pipeline.wire.profiles import sinusoid_twist
+from rt_pipeline.wire.velocity_frame import PLAUSIBLE_RATE_RADPS, PLAUSIBLE_SPEED_MPS
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 DEFAULT_EXPERIMENT = "exp2_set1"
@@ -271,9 +272,9 @@ class LinkConfig:
     paced: bool = _f(True, doc="the line takes each frame's wire time at the baud rate: the emulated PUMA holds "
                                "each frame for it (a real cable's latency); with an external sender, true for a "
                                "UART, false for socket:// or USB CDC-ACM (the arrival clock counts it)")
-    max_speed_mps: float = _f(2.0, lo=0.0, hi=100.0, lo_open=True,
+    max_speed_mps: float = _f(PLAUSIBLE_SPEED_MPS, lo=0.0, hi=100.0, lo_open=True,
                               doc="a velocity frame with |v_c| beyond this is implausible: counted, not used")
-    max_rate_radps: float = _f(5.0, lo=0.0, hi=100.0, lo_open=True,
+    max_rate_radps: float = _f(PLAUSIBLE_RATE_RADPS, lo=0.0, hi=100.0, lo_open=True,
                                doc="the same for |omega|")
     inject: str = _f("", doc="fault injection on the sending end: a faulty:// query, e.g. 'seed=1&bitflip=0.01'")
     emulated_clock_offset_s: float = _f(0.0, lo=-1e7, hi=1e7,

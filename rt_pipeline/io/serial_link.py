@@ -33,7 +33,7 @@ from pathlib import Path
 
 import serial
 
-from rt_pipeline.wire.velocity_frame import Decoder
+from rt_pipeline.wire.velocity_frame import PLAUSIBLE_RATE_RADPS, PLAUSIBLE_SPEED_MPS, Decoder
 
 #: the package whose ``protocol_faulty`` module pyserial loads, by name, for a ``faulty://`` URL: the link never
 #: imports the fault injector itself
@@ -311,10 +311,12 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument("--timeout-s", type=float, default=10.0,
                    help="stop after this long without a sample (default: 10)")
     m.add_argument("--quiet", action="store_true", help="only the counters at the end")
-    m.add_argument("--max-speed", type=float, default=2.0,
-                   help="|v_c| component beyond this (m/s) is out of range, as link.max_speed_mps (default: 2)")
-    m.add_argument("--max-rate", type=float, default=5.0,
-                   help="|omega| component beyond this (rad/s) is out of range, as link.max_rate_radps (default: 5)")
+    m.add_argument("--max-speed", type=float, default=PLAUSIBLE_SPEED_MPS,
+                   help=f"|v_c| component beyond this (m/s) is out of range, as link.max_speed_mps (default: "
+                        f"{PLAUSIBLE_SPEED_MPS:g})")
+    m.add_argument("--max-rate", type=float, default=PLAUSIBLE_RATE_RADPS,
+                   help=f"|omega| component beyond this (rad/s) is out of range, as link.max_rate_radps (default: "
+                        f"{PLAUSIBLE_RATE_RADPS:g})")
     args = parser.parse_args(argv)
     if args.command == "monitor":
         return _monitor(args.url, args.baud, args.count, args.timeout_s, args.quiet, (args.max_speed, args.max_rate))

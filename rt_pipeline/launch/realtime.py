@@ -42,14 +42,19 @@ SLOW_FACTOR = 6
 FIRST_TICK_SLOW_FACTOR = 18
 
 
-def cpu_seconds(pid: int) -> float | None:
-    """CPU time (user + system, every thread) a process has used so far, None once it has gone (Linux /proc)."""
+def _proc_stat(pid: int) -> list[str]:
+    """The fields of /proc/PID/stat after the command name (state first), [] when unknown (gone, not Linux)."""
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
     except OSError:
-        return None
-    fields = stat.rpartition(")")[2].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        return []
+    return stat.rpartition(")")[2].split() if ")" in stat else []
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """CPU time (user + system, every thread) a process has used so far, None once it has gone (Linux /proc)."""
+    fields = _proc_stat(pid)
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK") if len(fields) > 12 else None
 
 
 class _CpuMeter:
@@ -84,11 +89,8 @@ class _CpuMeter:
 
 def _process_state(pid: int) -> str:
     """The kernel's one-letter state of a process (R, S, D, T, t, Z, ...), '' when unknown (not Linux)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return ""
-    return stat.rpartition(")")[2].split()[0] if ")" in stat else ""
+    fields = _proc_stat(pid)
+    return fields[0] if fields else ""
 
 
 class _FaultWatch:
@@ -344,7 +346,7 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
             elif now_ns >= measured_end:
                 cpu.stop()
             if all(p.popen.poll() is not None or p.name in watch.faulted for p in processes
-                   if p.name != "workstation") and time.monotonic_ns() > t0 + round(cfg.experiment.duration_s * 1e9):
+                   if p.name != "workstation") and time.monotonic_ns() > measured_end:
                 break
             if time.monotonic() >= next_status:
                 control.put(b'{"command": "heartbeat"}')  # the robots stop their arms if this goes silent
@@ -373,7 +375,8 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
         time.sleep(0.2)
         stop_recording.set()
         recorder_thread.join(timeout=5.0)
-        loops = _loops(states, _process_stats(run_dir))
+        process_stats = _process_stats(run_dir)
+        loops = _loops(states, process_stats)
         counters = _workstation_counters(run_dir / "workstation.log")
         recorder.add_metadata("rtp.run", {"mode": "realtime", "seed": seed,
                                           "estimator": cfg.observer.estimator, "hub": hub,
@@ -394,7 +397,7 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
     return {"recording": str(recording), "loops": loops, "counters": counters, "faults": faults,
             "cpu": cpu.report(),
             "recorded_counts": dict(recorder.counts),
-            "process_stats": _process_stats(run_dir)}
+            "process_stats": process_stats}
 
 
 def _loops(states: dict[str, Health], stats: dict) -> dict:

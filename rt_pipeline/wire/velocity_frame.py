@@ -31,6 +31,10 @@ PAYLOAD_SIZE = _BODY.size + _CRC.size  # 65
 MAX_ENCODED_SIZE = PAYLOAD_SIZE + PAYLOAD_SIZE // 254 + 2  # COBS overhead + one delimiter: the longest block
 DELIMITER = b"\x00"
 FRAME_SIZE = PAYLOAD_SIZE + PAYLOAD_SIZE // 254 + 3  # on the wire: both delimiters, 68 bytes
+#: the plausible twist of a camera on a lab arm: a component of v_c (m/s) or omega (rad/s) beyond these is
+#: counted and dropped by the receiver (link.max_speed_mps, link.max_rate_radps)
+PLAUSIBLE_SPEED_MPS = 2.0
+PLAUSIBLE_RATE_RADPS = 5.0
 SEQ_MODULUS = 1 << 32
 #: the longest run of lost sequence numbers taken as a gap (100 s at 30 Hz); a longer step forward is a jump
 MAX_SEQ_GAP = 3000
