@@ -3,7 +3,7 @@
 A FIFO, a device or a folder given where a file is expected must be refused, not read: a read of a FIFO waits
 for a writer, a device's may never end. ``open_regular`` checks the path's ``stat`` before opening, opens with
 O_NONBLOCK (a path swapped for a FIFO in between does not block the open), and checks the opened descriptor's
-``fstat`` again before reads block as usual.
+``fstat`` again before reads block as usual. ``write_private`` writes a file of secrets (mode 0600).
 """
 
 from __future__ import annotations
@@ -47,3 +47,11 @@ def open_regular(path: str | Path) -> BinaryIO:
         raise NotRegularFileError(path, file_kind(mode))
     os.set_blocking(fd, True)
     return fh
+
+
+def write_private(path: str | Path, text: str) -> None:
+    """Write ``text`` to a file readable and writable by its owner only (mode 0600, also when it was there)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    os.fchmod(fd, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)

@@ -79,7 +79,7 @@ class McapWriter:
 
     ``register_schema`` and ``register_channel`` return ids; ``add_message`` takes a channel id and the message's
     bytes as its channel's encoding has them; ``finish()`` writes the rest of the data section and the summary
-    and leaves ``fh`` open. A chunk is written when its records pass ``chunk_size`` bytes.
+    and leaves ``fh`` open. A chunk is written when its records pass ``chunk_size`` bytes, or on ``flush()``.
     """
 
     def __init__(self, fh: BinaryIO, chunk_size: int = 4 << 20, compression_level: int = 1,
@@ -185,6 +185,14 @@ class McapWriter:
         self._end_time = max(self._end_time, chunk.end)
         chunk.records = bytearray()
         chunk.index = {}
+
+    def flush(self) -> None:
+        """Write the open chunks now (however small) and flush ``fh``: a process that dies after this leaves a
+        file that every reader reads up to here."""
+        for chunk in self._open:
+            if chunk.records:
+                self._write_chunk(chunk)
+        self._fh.flush()
 
     def finish(self) -> None:
         """Write the open chunks, DataEnd and the summary (once); ``fh`` stays open."""

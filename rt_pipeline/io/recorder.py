@@ -13,7 +13,12 @@ summary is written on ``close``; a run that dies leaves a file whose messages up
 
 ``RecorderProcess`` has the same interface and does the decoding, JSON and writing in a process of its own
 (fed in batches through a pipe), so a run's loop only appends to a list: on two cores it runs beside the run.
-If the run's process dies, the writer sees the pipe close and finishes the file.
+The writer writes its open chunks and flushes the file at least every ``FLUSH_INTERVAL_S`` and after every
+metadata record, so a crash of either process, or a full disk, loses at most the last second. If the run's
+process dies, the writer sees the pipe close and finishes the file. A write error (ENOSPC, EIO) ends the writer
+with one line on its stderr and exit status ``WRITE_FAILED``; the run's process learns it from ``failure``.
+The writer ignores SIGINT: a Ctrl-C to the terminal's process group is the run's process to act on, and the
+writer finishes the file when that process closes the pipe.
 """
 
 from __future__ import annotations
@@ -25,10 +30,12 @@ import fcntl
 import json
 import pickle
 import queue
+import signal
 import struct
 import subprocess
 import sys
 import threading
+import time
 from collections import defaultdict
 from collections.abc import Collection, Iterator
 from pathlib import Path
@@ -81,6 +88,10 @@ _FRAME_ID = "camera"
 _FIELDS: dict[type, tuple[str, ...]] = {}
 _ROBOT_STATE_TYPE = bytes([RobotState.TYPE])
 _SCHEMAS: dict[type, dict] = {}
+#: the writer flushes what it holds (open chunks, the file's buffer) at least this often, in seconds
+FLUSH_INTERVAL_S = 1.0
+#: the writer's exit status after a write error (a full disk): the file is readable up to its last flush
+WRITE_FAILED = 3
 
 
 def _cdr_pad(buf: bytearray, alignment: int) -> None:
@@ -270,7 +281,14 @@ class Recorder:
         self.counts[key] += 1
 
     def add_metadata(self, name: str, values: dict[str, Any]) -> None:
+        """A metadata record, flushed to the file with every message before it (a later record of the same name
+        replaces it for readers: a run's facts written at its start are completed at its end)."""
         self._writer.add_metadata(name, {k: json.dumps(v) for k, v in values.items()})
+        self.flush()
+
+    def flush(self) -> None:
+        """Every message added so far to the file (open chunks written, the file's buffer flushed)."""
+        self._writer.flush()
 
     def close(self) -> None:
         if not self.closed:
@@ -292,8 +310,10 @@ class RecorderProcess:
                  batch: int = 256, timeout_s: float = 120.0) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        # its stderr is a pipe, read once it has ended: a log file on a full disk could not take its last line
         self._proc = subprocess.Popen([sys.executable, "-m", "rt_pipeline.io.recorder", str(self.path)],
-                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        self._last_words: str | None = None
         with contextlib.suppress(AttributeError, OSError):  # fewer, larger writes (Linux; best effort)
             fcntl.fcntl(self._proc.stdin.fileno(), fcntl.F_SETPIPE_SZ, 1 << 20)
         self._batch: list[tuple[str, bytes, int]] = []
@@ -314,6 +334,25 @@ class RecorderProcess:
         """The writer process's PID."""
         return self._proc.pid
 
+    @property
+    def failure(self) -> str:
+        """"" while the writer takes what it is given; else one line: why it stopped (its exit status and the
+        last line of its log, or the pipe's error). Cheap: for a run's loop to poll."""
+        code = self._proc.poll()
+        if code is None and self._error is None:
+            return ""
+        if code == 0 and self.closed:
+            return ""
+        if code is None:
+            how = f"stopped taking messages ({self._error})"
+        else:
+            how = f"was killed by signal {-code}" if code < 0 else f"exited with status {code}"
+        if code is not None and self._last_words is None:  # it has ended: its stderr reads to its end
+            self._last_words = self._proc.stderr.read().decode(errors="replace")
+        tail = (self._last_words or "").strip().splitlines()[-1:]
+        return f"the recorder process {how}" + (f": {tail[0]}" if tail else "") + \
+            f"; {self.path} holds what it had flushed"
+
     def _send(self, item: tuple) -> None:
         if self._error is not None:
             raise RuntimeError(f"{self.path}: the recorder process is gone ({self._error})")
@@ -323,10 +362,12 @@ class RecorderProcess:
         stdin = self._proc.stdin
         while True:
             item = self._queue.get()
-            try:
-                if item is None:
+            if item is None:  # the end, also after a broken pipe: closing flushes, which may fail again
+                with contextlib.suppress(OSError, ValueError):
                     stdin.close()
-                    return
+                self._queue.task_done()
+                return
+            try:
                 if self._error is None:
                     pickle.dump(item, stdin, protocol=pickle.HIGHEST_PROTOCOL)
                     stdin.flush()
@@ -358,16 +399,22 @@ class RecorderProcess:
         self._send(("metadata", name, values))
 
     def close(self) -> None:
+        """Hand over the rest, let the writer finish the file and wait for it (up to ``timeout_s``).
+        ``RuntimeError`` when the writer had gone or failed: the file then holds what it had flushed."""
         if self.closed:
             return
+        failure = self.failure
         self.closed = True
         try:
-            self.flush()
-            self._send(("close",))
-            self._queue.put(None)
+            if not failure:
+                self.flush()
+                self._queue.put(("close",))
+            self._queue.put(None)  # the sender closes the pipe: the writer finishes on end of input
             self._sender.join(self._timeout_s)
-            if self._error is not None:
-                raise RuntimeError(f"{self.path}: the recorder process is gone ({self._error})")
+            if self._sender.is_alive():  # blocked on a writer that takes nothing: end it, the pipe breaks
+                self._proc.kill()
+            if self._sender.is_alive() or self._error is not None or failure:
+                raise RuntimeError(f"{self.path}: {failure or f'the recorder process is gone ({self._error})'}")
             out = self._proc.stdout.read()  # the writer's reply once the file is finished
             self._proc.wait(timeout=self._timeout_s)
         except subprocess.TimeoutExpired:
@@ -380,9 +427,12 @@ class RecorderProcess:
 
 
 def _writer_main(path: str) -> int:
-    """The child's loop: unpickle items from stdin until "close" or end of input (the parent died)."""
+    """The child's loop: unpickle items from stdin until "close" or end of input (the parent died); flush at
+    least every ``FLUSH_INTERVAL_S``; on a write error, one line on stderr and ``WRITE_FAILED``."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     source = sys.stdin.buffer
     recorder: Recorder | None = None
+    next_flush = time.monotonic() + FLUSH_INTERVAL_S
     try:
         while True:
             try:
@@ -392,6 +442,7 @@ def _writer_main(path: str) -> int:
             kind = item[0]
             if kind == "open":
                 recorder = Recorder(path, item[1], item[2])
+                recorder.flush()
             elif recorder is None:
                 raise RuntimeError("the first item must be 'open'")
             elif kind == "messages":
@@ -402,9 +453,20 @@ def _writer_main(path: str) -> int:
                 recorder.add_metadata(item[1], item[2])
             elif kind == "close":
                 break
-    finally:
+            if recorder is not None and time.monotonic() >= next_flush:
+                recorder.flush()
+                next_flush = time.monotonic() + FLUSH_INTERVAL_S
         if recorder is not None:
             recorder.close()
+    except OSError as exc:  # a full disk, an I/O error: what was flushed stays readable
+        with contextlib.suppress(OSError):
+            print(f"cannot write {path}: {exc.strerror or exc}", file=sys.stderr, flush=True)
+        return WRITE_FAILED
+    except BaseException:
+        if recorder is not None:
+            with contextlib.suppress(OSError):
+                recorder.close()
+        raise
     with contextlib.suppress(BrokenPipeError):  # the run's process has gone: no one is left to tell
         sys.stdout.write(json.dumps({"bad": recorder.bad if recorder else 0}))
         sys.stdout.flush()

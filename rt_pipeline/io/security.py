@@ -44,7 +44,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import os
 import secrets
 import signal
 import threading
@@ -53,6 +52,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rt_pipeline.io.bus import Bus, BusConfig
+from rt_pipeline.io.files import write_private
 from rt_pipeline.wire import keys
 
 SECURITY_DIR = Path(__file__).resolve().parents[2] / "configs" / "security"
@@ -130,13 +130,6 @@ def _json5_text(title: str, body: dict, example: bool) -> str:
     return "\n".join(lines) + "\n" + json.dumps(body, indent=2) + "\n"
 
 
-def _write_private(path: Path, text: str) -> None:
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as fh:
-        fh.write(text)
-    os.chmod(path, 0o600)
-
-
 def write_configs(out_dir: str | Path, hub: str = DEFAULT_HUB, passwords: Mapping[str, str] | None = None,
                   roles: Mapping[str, Role] = ROLES) -> dict[str, Path]:
     """Write router.json5, one <role>.json5 per role and credentials.txt into ``out_dir``; their paths by role
@@ -150,13 +143,13 @@ def write_configs(out_dir: str | Path, hub: str = DEFAULT_HUB, passwords: Mappin
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {ROUTER: out / "router.json5", "credentials": out / CREDENTIALS_FILE}
-    _write_private(paths["credentials"], "".join(f"{role}:{passwords[role]}\n" for role in roles))
-    _write_private(paths[ROUTER], _json5_text(
+    write_private(paths["credentials"], "".join(f"{role}:{passwords[role]}\n" for role in roles))
+    write_private(paths[ROUTER], _json5_text(
         "zenoh router (the bus hub): user/password authentication and the access-control list. The dictionary "
         "path is relative to this file.", router_config(hub, CREDENTIALS_FILE, roles), example))
     for role in roles:
         paths[role] = out / f"{role}.json5"
-        _write_private(paths[role], _json5_text(
+        write_private(paths[role], _json5_text(
             f"zenoh client of role {role}; connect endpoints come from BusConfig.connect.",
             client_config(role, passwords[role]), example))
     return paths
