@@ -38,7 +38,14 @@ from rt_pipeline.errors import WireError
 from rt_pipeline.rt.stats import Histogram
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.fault_schedule import SCENE_KINDS, parse_fault_schedule
-from rt_pipeline.wire.messages import FrameHeader, RobotState, decode, sample_time, split_robot_states
+from rt_pipeline.wire.messages import (
+    DEFAULT_SAMPLE_WINDOW_S,
+    FrameHeader,
+    RobotState,
+    decode,
+    sample_time,
+    split_robot_states,
+)
 
 FRAME_RATE_HZ = 30.0
 #: real time: the loop's ticks per frame period (30 Hz: 3 x 11 111 111 ns is the frame period exactly)
@@ -208,6 +215,8 @@ class CameraDevice:
         self.rendered = 0
         self.dropped = 0  # frames never rendered: a newer one was ready first (the camera fell behind)
         self.bad_messages = 0
+        self.off_clock = 0  # poses stamped further than bus.sample_window_s from the camera's clock: dropped
+        self.window_ns = round(float(config.get("bus", {}).get("sample_window_s", DEFAULT_SAMPLE_WINDOW_S)) * 1e9)
         self.late_poses = 0  # frames rendered before the poses over their whole exposure had arrived
         self.last_render_ns = 0
         self.pose_wait_s = 0.0  # real time: how long a due frame waits for its last pose (lockstep: never)
@@ -215,12 +224,20 @@ class CameraDevice:
         self.epoch_ns = 0  # the sender's clock at the experiment's t = 0 (set by the runtime)
 
     # -- inputs -----------------------------------------------------------------------------------
-    def _drain(self) -> None:
+    def _drain(self, now_ns: int | None = None) -> None:
+        """Take in the poses that have arrived; one stamped more than ``window_ns`` from ``now_ns`` (the
+        camera's clock, default CLOCK_MONOTONIC) is counted in ``off_clock`` and dropped: a pose from the
+        future would hold every later one out of the history, one from the distant past is of no frame."""
+        now_ns = time.monotonic_ns() if now_ns is None else now_ns
         for sub, history in ((self.camera_truth, self._camera), (self.target_truth, self._target)):
             while (sample := sub.try_recv()) is not None:
                 try:
                     for data in split_robot_states(sample.payload.to_bytes()):  # a batch of samples (WIRE.md)
-                        history.add(sample_time(data), data)  # checked by the split
+                        t = sample_time(data)  # checked by the split
+                        if abs(t - now_ns) > self.window_ns:
+                            self.off_clock += 1
+                        else:
+                            history.add(t, data)
                 except WireError:
                     self.bad_messages += 1
 
@@ -269,7 +286,7 @@ class CameraDevice:
         half = round(self.sensor.exposure_s * 1e9 / 2)
         if t_ns < self.next_frame * fp + half or self.next_frame > self.last_frame:
             return  # nothing due: the truth samples wait in their queues (a frame period holds ~70 of them)
-        self._drain()
+        self._drain(self.epoch_ns + t_ns)
         if self._camera.newest_ns is None:
             return
         due = min((t_ns - half) // fp, self.last_frame)  # the newest exposure that has ended
@@ -326,7 +343,7 @@ class CameraDevice:
 
     def stats(self) -> dict:
         return {"render_us": self.render_us.percentiles(), "rendered": self.rendered, "dropped": self.dropped,
-                "late_poses": self.late_poses}
+                "late_poses": self.late_poses, "off_clock": self.off_clock, "bad_messages": self.bad_messages}
 
 
 def lockstep_component(config: Mapping, bus, serial_link=None, seed: int = 0, cache: dict | None = None
@@ -352,7 +369,8 @@ def main(argv: list[str] | None = None) -> int:
         device.warm_up()
         return run_realtime(device, session, fifo_priority(args, config, "camera_fifo_priority"),
                             trim_memory_every_s=1.0,  # RSS = what is in use
-                            host=HostOptions.from_config(config, robot=False))
+                            host=HostOptions.from_config(config, robot=False),
+                            control_key_file=args.control_key)
     finally:
         session.close()
 

@@ -9,7 +9,8 @@ process:
 2. publish ``Health(state=READY)`` on ``rtp/<name>/health`` until the launcher's start command arrives on
    ``rtp/launcher/control`` with the run's ``t0_ns`` (CLOCK_MONOTONIC of the experiment's t = 0);
 3. step on absolute deadlines ``t0 + k period`` (``PeriodicLoop``: missed periods are skipped and counted,
-   never worked off in a burst), stop at the component's end time or on a stop command, exit 0.
+   never worked off in a burst), stop at the component's end time, on a stop command, on SIGTERM or SIGINT, or
+   when the launcher that started the process dies (``end_with_launcher``), exit 0.
 
 From the start command on, health goes out at 10 Hz from a thread of its own (``HealthReporter``), which also
 reads the launcher's commands: a long tick delays the loop's tick count, never the health itself.
@@ -28,8 +29,8 @@ from pathlib import Path
 from typing import Protocol
 
 from rt_pipeline.rt.clock import RealClock
-from rt_pipeline.rt.handshake import CONTROL_KEY, wait_for_start
-from rt_pipeline.rt.host import CpuLatencyRequest, lock_memory
+from rt_pipeline.rt.handshake import CONTROL_KEY, ControlChannel, control_key, wait_for_start
+from rt_pipeline.rt.host import CpuLatencyRequest, end_with_launcher, lock_memory
 from rt_pipeline.rt.periodic import (
     HEALTH_PERIOD_NS,
     HealthReporter,
@@ -70,6 +71,9 @@ def device_arguments(prog: str, serial: bool = False) -> argparse.ArgumentParser
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--fifo", type=int, default=None, help="SCHED_FIFO priority for the loop, if permitted "
                         "(default: the config's realtime.fifo_priority, or camera_fifo_priority for the camera)")
+    parser.add_argument("--control-key", default=None, metavar="FILE", help="the run's control key (RUN_DIR/"
+                        "control.key): only commands signed with it are taken (default: the key the launcher "
+                        "hands its processes; none for a device started by hand, which then takes any command)")
     if serial:
         parser.add_argument("--serial", required=True, help="pyserial URL of the velocity link's sending end")
     return parser
@@ -93,17 +97,22 @@ def read_config(path: str) -> dict:
 
 def run_realtime(component: DeviceComponent, session, fifo_priority: int | None = None,
                  extra_step: Callable[[int], None] | None = None, peer_stale_s: float = 0.5,
-                 trim_memory_every_s: float = 0.0, host: HostOptions | None = None) -> int:
+                 trim_memory_every_s: float = 0.0, host: HostOptions | None = None,
+                 control_key_file: str | None = None) -> int:
     """Steps 2 and 3 of the module docstring; returns the process's exit status.
 
     The launcher sends a heartbeat at 10 Hz; a component with ``begin_controlled_stop(t_s)`` (the robots) that
     hears nothing for ``peer_stale_s`` brings its arm to a controlled stop and reports ``HELD`` in its health.
-    ``host``: the real-time set-up of the process for its loop (``HostOptions``; none by default)."""
+    ``host``: the real-time set-up of the process for its loop (``HostOptions``; none by default).
+    ``control_key_file``: the run's control key (``rt_pipeline.rt.handshake``; default: the launcher's, from the
+    environment): commands not signed with it are counted (``control_refused``) and ignored."""
     clock = RealClock()
     health = session.publisher(keys.health(component.name))
-    control = session.subscribe_fifo(CONTROL_KEY, 64)
+    control = ControlChannel(session.subscribe_fifo(CONTROL_KEY, 64), control_key(control_key_file))
     stop = {"flag": False}
-    signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__("flag", True))
+    for sig in (signal.SIGTERM, signal.SIGINT):  # Ctrl-C to the run's process group, or the launcher's end
+        signal.signal(sig, lambda *_: stop.__setitem__("flag", True))
+    end_with_launcher()
     freeze_heap()  # set-up is done: no full collection of its heap inside the loop
     t0_ns = wait_for_start(health, control, lambda: stop["flag"], clock.now_ns)
     if t0_ns is None:
@@ -138,7 +147,7 @@ def run_realtime(component: DeviceComponent, session, fifo_priority: int | None 
         reporter.refresh()
         reporter.close(ProcessState.STOPPING)
     time.sleep(0.05)  # let the last messages leave
-    print(device_stats_line(component, loop.stats), file=sys.stderr, flush=True)
+    print(device_stats_line(component, loop.stats, control_refused=control.refused), file=sys.stderr, flush=True)
     return 0
 
 
@@ -221,13 +230,15 @@ def _loop_step(component: DeviceComponent, loop: PeriodicLoop, reporter: HealthR
 STATS_PREFIX = '{"device_stats"'
 
 
-def device_stats_line(component: DeviceComponent, stats: LoopStats) -> str:
+def device_stats_line(component: DeviceComponent, stats: LoopStats, control_refused: int = 0) -> str:
     """One JSON line: the loop's wake-up lateness and compute time (percentiles, us), ticks, missed (as in its
-    health: ``missed_count``), the loop's skipped periods, and whatever the component adds (``stats()``: e.g.
-    the camera's render times). Read by ``rtp bench``."""
+    health: ``missed_count``), the loop's skipped periods, the commands refused (not signed with the run's
+    control key), and whatever the component adds (``stats()``: e.g. the camera's render times). Read by
+    ``rtp bench`` and the launcher."""
     out = {"name": component.name, "period_us": component.period_ns / 1e3, "ticks": stats.ticks,
            "missed": missed_count(component, stats)(), "missed_periods": stats.missed, "overruns": stats.overruns,
-           "lateness_us": stats.lateness_us.percentiles(), "compute_us": stats.compute_us.percentiles()}
+           "lateness_us": stats.lateness_us.percentiles(), "compute_us": stats.compute_us.percentiles(),
+           "control_refused": control_refused}
     extra = getattr(component, "stats", None)
     if callable(extra):
         out.update(extra())

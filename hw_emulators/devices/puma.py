@@ -143,7 +143,8 @@ def main(argv: list[str] | None = None) -> int:
         device = PumaDevice(config, session, sender)
         return run_realtime(device, session, fifo_priority(args, config),
                             peer_stale_s=float(config.get("realtime", {}).get("peer_stale_s", 0.5)),
-                            host=HostOptions.from_config(config, robot=True))
+                            host=HostOptions.from_config(config, robot=True),
+                            control_key_file=args.control_key)
     finally:
         sender.stop()
         session.close()

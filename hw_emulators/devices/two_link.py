@@ -88,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return run_realtime(TwoLinkDevice(config, session), session, fifo_priority(args, config),
                             peer_stale_s=float(config.get("realtime", {}).get("peer_stale_s", 0.5)),
-                            host=HostOptions.from_config(config, robot=True))
+                            host=HostOptions.from_config(config, robot=True),
+                            control_key_file=args.control_key)
     finally:
         session.close()
 

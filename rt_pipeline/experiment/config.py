@@ -25,6 +25,7 @@ import numpy as np
 from rt_pipeline.errors import ConfigError
 from rt_pipeline.io.files import NotRegularFileError, file_kind, open_regular
 from rt_pipeline.wire.fault_schedule import parse_fault_schedule
+from rt_pipeline.wire.messages import DEFAULT_SAMPLE_WINDOW_S
 from rt_pipeline.wire.profiles import sinusoid_twist
 from rt_pipeline.wire.velocity_frame import PLAUSIBLE_RATE_RADPS, PLAUSIBLE_SPEED_MPS
 
@@ -252,6 +253,9 @@ class BusSection:
     state_batch: int = _f(10, lo=1, hi=100, doc="ticks of the robots' 1 kHz state and truth streams sent in one "
                           "message (every sample kept; a batch goes out at once when a camera exposure ends; "
                           "1: every sample alone)")
+    sample_window_s: float = _f(DEFAULT_SAMPLE_WINDOW_S, lo=0.01, hi=86400.0,
+                                doc="a device's message (a pose, a frame) stamped further than this from its "
+                                    "receiver's clock is dropped and counted, never used")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -9,9 +9,11 @@ Ctrl-C or on a fault.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
+import secrets
 import subprocess
 import sys
 import threading
@@ -26,11 +28,13 @@ from rt_pipeline.errors import LaunchError
 from rt_pipeline.experiment.config import ExperimentConfig
 from rt_pipeline.faults.workstation import MODULE as FAULTY_WORKSTATION
 from rt_pipeline.io.bus import Bus, BusConfig, resolve_hub
+from rt_pipeline.io.files import write_private
 from rt_pipeline.io.recorder import RecorderProcess
 from rt_pipeline.io.serial_link import PtyPair
 from rt_pipeline.launch.devices import DEVICE_ORDER
 from rt_pipeline.nodes.workstation import MODULE as WORKSTATION
-from rt_pipeline.rt.host import CpuLatencyRequest
+from rt_pipeline.rt.handshake import CONTROL_KEY_ENV, CONTROL_KEY_FILE, HEARTBEAT, CommandSigner
+from rt_pipeline.rt.host import LAUNCHER_PID_ENV, CpuLatencyRequest
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import Health, ProcessState, decode
 
@@ -214,10 +218,14 @@ class _Process:
     log: Path
 
 
-def _spawn(name: str, args: list[str], run_dir: Path) -> _Process:
+def _spawn(name: str, args: list[str], run_dir: Path, control_key: bytes) -> _Process:
+    """``python -m ARGS`` logging to RUN_DIR/NAME.log line by line, told the launcher's PID (it ends with it)
+    and the run's control key (in its environment: a command line is readable by every user)."""
     log = run_dir / f"{name}.log"
-    fh = log.open("w")
-    popen = subprocess.Popen([sys.executable, "-m", *args], stdout=fh, stderr=subprocess.STDOUT)
+    env = os.environ | {"PYTHONUNBUFFERED": "1", LAUNCHER_PID_ENV: str(os.getpid()),
+                        CONTROL_KEY_ENV: control_key.hex()}
+    with log.open("w") as fh:
+        popen = subprocess.Popen([sys.executable, "-m", *args], stdout=fh, stderr=subprocess.STDOUT, env=env)
     return _Process(name, popen, log)
 
 
@@ -255,22 +263,41 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
         puma_end = f"faulty://{puma_end}?{cfg.link.inject}"
     if on_bus is not None:
         on_bus(bus, hub)
-    recorder = RecorderProcess(recording, cfg.to_dict())
+    facts = {"mode": "realtime", "seed": seed, "estimator": cfg.observer.estimator, "hub": hub,
+             "serial": {"workstation": workstation_end, "puma": puma_end}, "ended": False}
+    # the facts known at the start go in first: a file whose launcher was killed still says what run it holds
+    recorder = RecorderProcess(recording, cfg.to_dict(), run=facts)
     everything = bus.subscribe_fifo(keys.ALL, 1 << 16)
     health = bus.subscribe_fifo(keys.ALL_HEALTH, 4096)
     control = bus.publisher(keys.LAUNCHER_CONTROL)
+    control_key = secrets.token_bytes(32)  # this run's: commands signed with it are the only ones taken
+    write_private(run_dir / CONTROL_KEY_FILE, control_key.hex() + "\n")
+    signer = CommandSigner(control_key)
     stop_recording = threading.Event()
 
+    ours = _run_prefixes(cfg)
+    refused_keys: dict[str, int] = {}
+
+    def take(sample) -> None:
+        key = str(sample.key_expr)
+        if key.startswith(ours):
+            recorder.add(key, sample.payload.to_bytes(), time.monotonic_ns())
+        elif len(refused_keys) < 64 or key in refused_keys:  # a flood of made-up keys is counted, not listed
+            refused_keys[key] = refused_keys.get(key, 0) + 1
+
     def record() -> None:
-        while not stop_recording.is_set():
-            sample = everything.try_recv()
-            if sample is None:
-                recorder.flush()  # to the writer process: a launcher killed now loses nothing it took
-                time.sleep(0.005)  # drain in batches: the log time is when the recorder took the message
-                continue
-            recorder.add(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic_ns())
-        while (sample := everything.try_recv()) is not None:
-            recorder.add(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic_ns())
+        try:
+            while not stop_recording.is_set():
+                sample = everything.try_recv()
+                if sample is None:
+                    recorder.flush()  # to the writer process: a launcher killed now loses nothing it took
+                    time.sleep(0.005)  # drain in batches: the log time is when the recorder took the message
+                    continue
+                take(sample)
+            while (sample := everything.try_recv()) is not None:
+                take(sample)
+        except RuntimeError:  # the writer has gone: recorder.failure says why, and the run's loop ends the run
+            return
 
     recorder_thread = threading.Thread(target=record, name="recorder", daemon=True)
     recorder_thread.start()
@@ -281,6 +308,7 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
     watch: _FaultWatch | None = None
     states: dict[str, Health] = {}
     cpu = _CpuMeter()
+    line: _StatusLine | None = None
     try:
         for device in DEVICE_ORDER:
             module = getattr(cfg.devices, device)
@@ -291,10 +319,10 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
                 extra += ["--fifo", str(cfg.realtime.fifo_priority)]
             if device == "camera" and cfg.realtime.camera_fifo_priority:
                 extra += ["--fifo", str(cfg.realtime.camera_fifo_priority)]
-            processes.append(_spawn(device, [module, *common, "--seed", str(seed), *extra], run_dir))
+            processes.append(_spawn(device, [module, *common, "--seed", str(seed), *extra], run_dir, control_key))
         workstation = FAULTY_WORKSTATION if cfg.faults.schedule else WORKSTATION
         ws_args = [workstation, *common, "--serial", workstation_end]
-        processes.append(_spawn("workstation", ws_args, run_dir))
+        processes.append(_spawn("workstation", ws_args, run_dir, control_key))
         names = {p.name for p in processes} | set(cfg.devices.wait_for)
 
         watch = _FaultWatch(processes, cfg.realtime.hang_timeout_s)
@@ -308,6 +336,10 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
                     watch.heard(name, msg.state, msg.ticks)
 
         def check_processes(allow_continue: bool) -> None:
+            if why := recorder.failure:  # nothing more could be recorded: never a run that records nothing
+                faults.append({"process": "recorder", "kind": "died", "detected_ns": time.monotonic_ns(),
+                               "last_health_ns": 0, "message": why})
+                raise LaunchError(why)
             for fault in watch.check():
                 faults.append(fault)
                 if not allow_continue or cfg.realtime.on_process_fault == "stop":
@@ -330,14 +362,26 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
             time.sleep(0.02)
         pre_roll_s = 3.0  # the robots' pre-rolls start before t = 0
         t0 = time.monotonic_ns() + round((lead_s + pre_roll_s) * 1e9)
-        control.put(json.dumps({"command": "start", "t0_ns": t0}).encode())
+        control.put(signer.encode({"command": "start", "t0_ns": t0}))
         watch.watch_all()  # from now on every process reports at 10 Hz until it stops
         end = t0 + round((cfg.experiment.duration_s + 3.0) * 1e9)
         measured_end = t0 + round(cfg.experiment.duration_s * 1e9)
         line = _StatusLine(status)
         next_status = 0.0
+        stall = _StallWatch(cfg.realtime.peer_stale_s)
         while time.monotonic_ns() < end:
+            if message := stall.check():
+                faults.append({"process": "launcher", "kind": "stalled", "detected_ns": time.monotonic_ns(),
+                               "last_health_ns": 0, "message": message})
+                raise LaunchError(message)
             poll_health()
+            if held := sorted(n for n, h in states.items() if h.state == ProcessState.HELD):
+                message = (f"{', '.join(held)} held {'its arm' if len(held) == 1 else 'their arms'} at rest: the "
+                           f"launcher's heartbeat was silent for over realtime.peer_stale_s "
+                           f"({cfg.realtime.peer_stale_s:g} s); the run is not the one asked for")
+                faults.append({"process": held[0], "kind": "held", "detected_ns": time.monotonic_ns(),
+                               "last_health_ns": 0, "message": message})
+                raise LaunchError(message)
             check_processes(allow_continue=True)
             now_ns = time.monotonic_ns()
             if not cpu.pids and now_ns >= t0:  # the measured run: t0 to its end, pre- and post-rolls left out
@@ -349,18 +393,19 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
                    if p.name != "workstation") and time.monotonic_ns() > measured_end:
                 break
             if time.monotonic() >= next_status:
-                control.put(b'{"command": "heartbeat"}')  # the robots stop their arms if this goes silent
+                control.put(signer.encode(HEARTBEAT))  # the robots stop their arms if this goes silent
                 line.update((time.monotonic_ns() - t0) / 1e9, states, recorder.counts)
                 next_status = time.monotonic() + 0.1
             time.sleep(0.02)  # the hang watch's resolution: detection within hang_timeout_s + 20 ms
-        line.close()
     except KeyboardInterrupt:
         failure = LaunchError("interrupted (Ctrl-C); the processes were stopped")
     except LaunchError as exc:
         failure = exc
     finally:
+        if line is not None:
+            line.close()
         cpu.stop()
-        control.put(json.dumps({"command": "stop"}).encode())
+        control.put(signer.encode({"command": "stop"}))
         for p in processes:
             if watch is not None and p.name in watch.hung:
                 p.popen.kill()  # a stopped (SIGSTOP) process cannot act on the stop command
@@ -377,17 +422,13 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
         recorder_thread.join(timeout=5.0)
         process_stats = _process_stats(run_dir)
         loops = _loops(states, process_stats)
-        counters = _workstation_counters(run_dir / "workstation.log")
-        recorder.add_metadata("rtp.run", {"mode": "realtime", "seed": seed,
-                                          "estimator": cfg.observer.estimator, "hub": hub,
-                                          "serial": {"workstation": workstation_end, "puma": puma_end,
-                                                     "relay_dropped": dict(pty.dropped) if pty else {}},
-                                          "cpu_latency_request_us": cfg.realtime.cpu_latency_us
-                                          if latency.active else None,
-                                          "cpu": cpu.report(),
-                                          "t0_ns": locals().get("t0", 0), "loops": loops, "counters": counters,
-                                          "failure": str(failure) if failure else "", "faults": faults})
-        recorder.close()
+        counters = _workstation_counters(process_stats.get("workstation", {}))
+        facts.update(serial=facts["serial"] | {"relay_dropped": dict(pty.dropped) if pty else {}},
+                     cpu_latency_request_us=cfg.realtime.cpu_latency_us if latency.active else None,
+                     cpu=cpu.report(), t0_ns=locals().get("t0", 0), loops=loops, counters=counters,
+                     failure=str(failure) if failure else "", faults=faults,
+                     refused=_refused(process_stats, refused_keys), ended=True)
+        failure = _finish_recording(recorder, facts, run_dir, failure)
         bus.close()
         latency.close()
         if pty is not None:
@@ -398,6 +439,65 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
             "cpu": cpu.report(),
             "recorded_counts": dict(recorder.counts),
             "process_stats": process_stats}
+
+
+class _StallWatch:
+    """The launcher's own loop, timed: ``check()`` once a pass returns "" or, once, a message when the pass
+    came more than ``limit_s`` after the one before (the launcher was stopped, SIGSTOP, or starved): its
+    heartbeat was silent that long, so the robots have brought their arms to rest."""
+
+    def __init__(self, limit_s: float) -> None:
+        self.limit_ns = round(limit_s * 1e9)
+        self._last = time.monotonic_ns()
+
+    def check(self) -> str:
+        now = time.monotonic_ns()
+        gap, self._last = now - self._last, now
+        if gap <= self.limit_ns:
+            return ""
+        return (f"the launcher stalled for {gap / 1e9:.2f} s (stopped or starved; more than realtime.peer_stale_s "
+                f"= {self.limit_ns / 1e9:g} s): its heartbeat was silent, so the robots brought their arms to rest")
+
+
+def _finish_recording(recorder: RecorderProcess, facts: dict, run_dir: Path,
+                      failure: LaunchError | None) -> LaunchError | None:
+    """The run's facts into the recording ("rtp.run", replacing the start's) and beside it (RUN_DIR/run.json,
+    also when the recording cannot take them), then the file closed; the run's failure, or the recorder's when
+    the run had none."""
+    with contextlib.suppress(OSError):
+        (run_dir / "run.json").write_text(json.dumps(facts))
+    try:
+        if not recorder.failure:
+            recorder.add_metadata("rtp.run", facts)
+        recorder.close()
+    except RuntimeError as exc:
+        if failure is None:
+            failure = LaunchError(str(exc))
+    return failure
+
+
+def _run_prefixes(cfg: ExperimentConfig) -> tuple[str, ...]:
+    """The key prefixes of the run's own processes: the devices the config names (also external ones), the
+    workstation, the observer and the launcher. The recorder keeps to them."""
+    names = [d for d in DEVICE_ORDER if getattr(cfg.devices, d)] + ["workstation", "observer", "launcher"]
+    return tuple(f"{keys.PREFIX}/{name}/" for name in names)
+
+
+def _refused(stats: dict, refused_keys: dict[str, int]) -> dict:
+    """What the run's processes refused, by kind: commands not signed with the run's control key, messages
+    stamped outside the window around the receiver's clock (``bus.sample_window_s``: poses at the camera,
+    frames at the workstation; velocities: ``link.sender_clock_window_s``), and messages on keys of no
+    process of the run (not recorded), each {who or key: count}; kinds with nothing refused are left out."""
+    out: dict[str, dict] = {"control": {}, "off_clock": {}, "keys": dict(refused_keys)}
+    for name, st in stats.items():
+        books = st.get("counters", {}) if name == "workstation" else st
+        if books.get("control_refused"):
+            out["control"][name] = int(books["control_refused"])
+        off = {"camera poses": st.get("off_clock", 0) if name == "camera" else 0,
+               "workstation frames": books.get("frame_source", {}).get("off_clock", 0),
+               "workstation velocities": books.get("velocities_off_clock", 0) if name == "workstation" else 0}
+        out["off_clock"] |= {k: int(v) for k, v in off.items() if v}
+    return {kind: v for kind, v in out.items() if v}
 
 
 def _loops(states: dict[str, Health], stats: dict) -> dict:
@@ -432,27 +532,22 @@ def _process_stats(run_dir: Path) -> dict:
     out = {}
     for log in sorted(run_dir.glob("*.log")):
         for line in reversed(log.read_text(errors="replace").splitlines()):
-            if line.startswith('{"device_stats"'):
-                out[log.stem] = json.loads(line)["device_stats"]
-                break
-            if line.startswith('{"workstation"'):
-                out[log.stem] = json.loads(line)["workstation"]
-                break
+            kind = line[2:].partition('"')[0]
+            if line.startswith('{"') and kind in ("device_stats", "workstation"):
+                with contextlib.suppress(ValueError):  # a line cut short (a full disk) is no statistics
+                    out[log.stem] = json.loads(line)[kind]
+                    break
     return out
 
 
-def _workstation_counters(log: Path) -> dict:
-    if not log.exists():
+def _workstation_counters(w: dict) -> dict:
+    """The run's counters from the workstation's final books (its statistics line; {} without one)."""
+    if not w:
         return {}
-    for line in reversed(log.read_text().splitlines()):
-        if line.startswith('{"workstation"'):
-            w = json.loads(line)["workstation"]
-            books = w.get("counters", {})
-            return {"frames_received": w["frames"], "crc_errors": w["crc_errors"],
-                    "sequence_gaps": w["sequence_gaps"], "velocities_received": w["velocities"],
-                    "decoder": books.get("decoder", {}),
-                    "workstation": {k: v for k, v in books.items() if isinstance(v, int)}}
-    return {}
+    books = w.get("counters", {})
+    return {"frames_received": w["frames"], "crc_errors": w["crc_errors"], "sequence_gaps": w["sequence_gaps"],
+            "velocities_received": w["velocities"], "decoder": books.get("decoder", {}),
+            "workstation": {k: v for k, v in books.items() if isinstance(v, int)}}
 
 
 class _StatusLine:

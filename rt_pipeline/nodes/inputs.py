@@ -39,7 +39,7 @@ from rt_pipeline.io.frames import FramePacing, FrameSource, open_frame_source
 from rt_pipeline.io.frames import FrameRecord as FrameIn
 from rt_pipeline.rt.clock import Clock, RealClock
 from rt_pipeline.wire import keys
-from rt_pipeline.wire.messages import FrameHeader, decode_frame
+from rt_pipeline.wire.messages import DEFAULT_SAMPLE_WINDOW_S, FrameHeader, decode_frame
 from rt_pipeline.wire.velocity_frame import Decoder
 
 
@@ -85,11 +85,14 @@ class ArrivingFrames:
     work in zenoh's thread); ``wait(timeout_s)`` blocks until a frame is there, so the workstation reacts to a
     frame at once instead of at its next poll."""
 
-    def __init__(self, bus, key: str = keys.CAMERA_FRAME, capacity: int = 8) -> None:
+    def __init__(self, bus, key: str = keys.CAMERA_FRAME, capacity: int = 8,
+                 window_s: float = DEFAULT_SAMPLE_WINDOW_S) -> None:
         self._queue: queue.Queue = queue.Queue(maxsize=capacity)
         self._pending: list = []
+        self.window_ns = round(window_s * 1e9)
         self.bad = 0
         self.dropped = 0  # frames that found the queue full (the workstation fell behind)
+        self.off_clock = 0  # frames stamped further than window_s from their arrival: dropped, never used
 
         def on_sample(sample) -> None:
             try:
@@ -120,9 +123,15 @@ class ArrivingFrames:
             record = frame_record(data, arrival)
             if record is None:
                 self.bad += 1
+            elif abs(record.header.sample_time_ns - arrival) > self.window_ns:
+                self.off_clock += 1
             else:
                 out.append(record)
         return out
+
+    @property
+    def counters(self) -> dict[str, int]:
+        return {"bad": self.bad, "dropped": self.dropped, "off_clock": self.off_clock}
 
 
 class FrameFit:
@@ -399,7 +408,7 @@ def frame_input(cfg: ExperimentConfig, bus: Any) -> BusFrames | ArrivingFrames |
     if url.startswith("zenoh:"):
         key = url.partition(":")[2] or keys.CAMERA_FRAME
         if hasattr(bus, "session"):  # a zenoh session: stamp arrivals in the callback, wake on each frame
-            return ArrivingFrames(bus, key=key, capacity=8)
+            return ArrivingFrames(bus, key=key, capacity=8, window_s=cfg.bus.sample_window_s)
         return BusFrames(bus, key=key, capacity=8)
     return SourceFrames(*open_camera_source(cfg))
 

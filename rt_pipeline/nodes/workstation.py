@@ -38,7 +38,8 @@ from rt_pipeline.io.bus import Bus, BusConfig
 from rt_pipeline.io.serial_link import SerialReader
 from rt_pipeline.nodes.inputs import FrameRecord, ReaderVelocities, frame_input
 from rt_pipeline.rt.arrival_clock import ArrivalClock
-from rt_pipeline.rt.handshake import CONTROL_KEY, wait_for_start
+from rt_pipeline.rt.handshake import CONTROL_KEY, ControlChannel, control_key, wait_for_start
+from rt_pipeline.rt.host import end_with_launcher
 from rt_pipeline.rt.periodic import HealthReporter, freeze_heap, release_free_memory
 from rt_pipeline.rt.stats import LoopStats
 from rt_pipeline.wire import keys
@@ -270,15 +271,21 @@ TRIM_PERIOD_NS = 1_000_000_000
 InputWrapper = Callable[[object, object, ExperimentConfig], tuple[object, object]]
 
 
-def run(cfg: ExperimentConfig, bus, serial_url: str, wrap_inputs: InputWrapper | None = None) -> int:
+def run(cfg: ExperimentConfig, bus, serial_url: str, wrap_inputs: InputWrapper | None = None,
+        control_key_file: str | None = None) -> int:
     """The workstation process of a real-time run: opens its end of the serial link, reports READY on
     ``rtp/workstation/health``, starts on the launcher's command and processes frames until the run ends or a
-    stop command or SIGTERM arrives. From the start on its health (``ticks``: passes of its loop) and its books
-    (``rtp/workstation/status``) go out at 10 Hz from a thread of their own (``HealthReporter``), so a long
-    frame never silences it; the books also go out as one JSON line on stderr at the end.
-    ``wrap_inputs(frames, velocities, cfg)`` may wrap the inputs (fault injection). Returns the exit status."""
+    stop command, SIGTERM or SIGINT arrives, or the launcher that started it dies. From the start on its health
+    (``ticks``: passes of its loop) and its books (``rtp/workstation/status``) go out at 10 Hz from a thread of
+    their own (``HealthReporter``), so a long frame never silences it; the books also go out as one JSON line
+    on stderr at the end.
+    ``wrap_inputs(frames, velocities, cfg)`` may wrap the inputs (fault injection). Commands not signed with
+    the run's control key (``control_key_file``, default the launcher's from the environment) are counted
+    (``control_refused``) and ignored. Returns the exit status."""
     stop = {"flag": False}
-    signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__("flag", True))
+    for sig in (signal.SIGTERM, signal.SIGINT):  # Ctrl-C to the run's process group, or the launcher's end
+        signal.signal(sig, lambda *_: stop.__setitem__("flag", True))
+    end_with_launcher()
     if cfg.realtime.opencv_threads:
         cv2.setNumThreads(cfg.realtime.opencv_threads)  # the tracker's pyramids: OpenCV's idle workers spin
     reader = SerialReader(serial_url, baudrate=cfg.link.baudrate,
@@ -291,7 +298,7 @@ def run(cfg: ExperimentConfig, bus, serial_url: str, wrap_inputs: InputWrapper |
         ws = Workstation(cfg, make_estimator(cfg), bus, frames, velocities)
         health = bus.publisher(keys.health("workstation"))
         books = bus.publisher(keys.WORKSTATION_STATUS)
-        control = bus.subscribe_fifo(CONTROL_KEY, 64)
+        control = ControlChannel(bus.subscribe_fifo(CONTROL_KEY, 64), control_key(control_key_file))
         freeze_heap()  # set-up is done: no full collection of its heap while frames come in
         t0 = wait_for_start(health, control, lambda: stop["flag"])
         if t0 is None:
@@ -322,7 +329,9 @@ def run(cfg: ExperimentConfig, bus, serial_url: str, wrap_inputs: InputWrapper |
         finally:
             reporter.close(ProcessState.STOPPING)  # the last health and books, after the last frame
         time.sleep(0.1)
-        print(json.dumps({"workstation": _final_books(ws, reader, frames, velocities, source)}), file=sys.stderr)
+        books = _final_books(ws, reader, frames, velocities, source)
+        books["counters"]["control_refused"] = control.refused
+        print(json.dumps({"workstation": books}), file=sys.stderr)
         return 0
     finally:
         reader.stop()
@@ -346,11 +355,13 @@ def main(argv: Sequence[str] | None = None, wrap_inputs: InputWrapper | None = N
     parser.add_argument("--config", required=True, help="the resolved config (JSON, from the launcher)")
     parser.add_argument("--connect", required=True, action="append", help="zenoh endpoint of the run's hub")
     parser.add_argument("--serial", required=True, help="pyserial URL of the workstation's end of the link")
+    parser.add_argument("--control-key", default=None, metavar="FILE",
+                        help="the run's control key (RUN_DIR/control.key; default: the launcher's)")
     args = parser.parse_args(argv)
     cfg = config_from_dict(json.loads(Path(args.config).read_text()), args.config)
     bus = Bus(BusConfig(connect=tuple(args.connect)))
     try:
-        return run(cfg, bus, args.serial, wrap_inputs)
+        return run(cfg, bus, args.serial, wrap_inputs, args.control_key)
     except UserError as exc:  # e.g. a frame source refused at open: one line (the launcher shows it), status 2
         print(f"{MODULE}: error: {exc}", file=sys.stderr, flush=True)
         return 2

@@ -6,6 +6,9 @@
   is what cyclictest does by default and what real-time Linux guides prescribe. The cost is power, for the run.
 - **Memory locking** (``lock_memory``): ``mlockall(MCL_CURRENT | MCL_FUTURE)``, so that no page of the loop's
   process is paged out or faulted in lazily mid-loop.
+- **Ending with the launcher** (``end_with_launcher``): a process started by ``rtp run`` asks the kernel for
+  SIGTERM when the launcher dies (``prctl(PR_SET_PDEATHSIG)``), so that a killed launcher leaves no device
+  running on.
 
 Both need root or the matching capability (CAP_SYS_NICE is not enough for the first: the device file is root's
 by default; CAP_IPC_LOCK or a high RLIMIT_MEMLOCK for the second).
@@ -15,12 +18,29 @@ from __future__ import annotations
 
 import ctypes
 import os
+import signal
 import struct
 
 from rt_pipeline.rt.libc import libc
 
 CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
 MCL_CURRENT, MCL_FUTURE = 1, 2
+PR_SET_PDEATHSIG = 1
+#: set by the launcher in the environment of every process it starts: its own PID
+LAUNCHER_PID_ENV = "RTP_LAUNCHER_PID"
+
+
+def end_with_launcher(sig: int = signal.SIGTERM) -> bool:
+    """In a process started by the launcher (``LAUNCHER_PID_ENV`` set): have the kernel send ``sig`` to this
+    process when the launcher dies, and send it now if the launcher is already gone. The process's handler of
+    ``sig`` ends it as a stop command would. False when not started so, or where prctl is missing."""
+    launcher = os.environ.get(LAUNCHER_PID_ENV, "")
+    lib = libc()
+    if not launcher.isdigit() or lib is None or lib.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) != 0:
+        return False
+    if os.getppid() != int(launcher):  # it died before the request was made
+        os.kill(os.getpid(), sig)
+    return True
 
 
 class CpuLatencyRequest:

@@ -15,7 +15,7 @@ that have an estimate ("from when on the error stays below"); the frames without
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -82,6 +82,7 @@ class RunAnalysis:
     prediction: ConvergencePrediction | None
     prediction_note: str = ""
     truncated: str = ""
+    refused: dict = field(default_factory=dict)
 
     @property
     def error(self) -> np.ndarray:
@@ -118,7 +119,7 @@ class RunAnalysis:
             "degraded_frames": self.degraded_frames, "serial": self.serial, "loops": self.loops,
             "cpu": self.cpu, "latency_us": self.latency_us,
             "prediction": self.prediction.to_dict() if self.prediction else None,
-            "truncated": self.truncated, "recording": self.recording,
+            "truncated": self.truncated, "recording": self.recording, "refused": self.refused,
         }
 
 
@@ -129,7 +130,8 @@ def analyse(rec: Recording, prediction: ConvergencePrediction | None = None) -> 
     config = config_from_dict(rec.config, f"{rec.path} (metadata rtp.config)")
     run = rec.run
     topics = rec.topics
-    estimates = topics.get("rtp/observer/estimate", [])
+    estimates, duplicates = _first_per_seq(topics.get("rtp/observer/estimate", []))
+    refused = dict(run.get("refused", {})) | ({"estimates": {"repeated seq": duplicates}} if duplicates else {})
     n = len(estimates)
     t_ns = np.array([e["sample_time_ns"] for e in estimates], dtype=float)
     estimate = np.array([e["position"] for e in estimates], dtype=float).reshape(n, 3)
@@ -189,8 +191,20 @@ def analyse(rec: Recording, prediction: ConvergencePrediction | None = None) -> 
         velocity_rms_mps=velocity_rms, frames=frames, velocity_messages=velocity_messages,
         degraded_frames=degraded, serial=serial, loops=loops, recording=str(rec.path), latency_us=latency_us,
         cpu=run.get("cpu", {}), flags=flags, verdict=judge(facts, config.verdict), prediction=prediction,
-        prediction_note=note, truncated=truncated,
+        prediction_note=note, truncated=truncated, refused=refused,
     )
+
+
+def _first_per_seq(estimates: list[dict]) -> tuple[list[dict], int]:
+    """The estimates with the first of each ``seq`` (the workstation numbers its estimates; a second one with
+    a seq already taken is not its own), in recorded order, and how many were left out."""
+    seen: set[int] = set()
+    out = []
+    for e in estimates:
+        if e["seq"] not in seen:
+            seen.add(e["seq"])
+            out.append(e)
+    return out, len(estimates) - len(out)
 
 
 def _tracking_rms(topics: dict, t_ns: np.ndarray, pixel: np.ndarray, tracked: np.ndarray, K: np.ndarray) -> float:
@@ -285,6 +299,10 @@ def report_text(analysis: RunAnalysis) -> str:
         lines.append(analysis.prediction.text())
     elif analysis.prediction_note:
         lines.append(analysis.prediction_note)
+    if s["refused"]:
+        lines.append("refused, never used: " + "; ".join(
+            f"{kind.replace('_', ' ')}: " + ", ".join(f"{who} {n}" for who, n in sorted(per.items()))
+            for kind, per in sorted(s["refused"].items())))
     if analysis.truncated:
         lines.append(f"warning: the recording is cut short ({analysis.truncated}); this report covers what it holds")
     lines.append(analysis.verdict.text())

@@ -281,6 +281,11 @@ def peek_header(data: bytes) -> tuple[int, int, int]:
     return kind, seq, t
 
 
+#: a device's message stamped further than this (s) from its receiver's clock is dropped and counted
+#: (``bus.sample_window_s``): one stamped an hour ahead must not freeze what is rendered or estimated
+DEFAULT_SAMPLE_WINDOW_S = 1.0
+
+
 def sample_time(data: bytes) -> int:
     """The sample time of a message already checked (``split_robot_states``, ``decode``): no check again."""
     return _HEADER.unpack_from(data)[3]
