@@ -27,10 +27,10 @@ from hw_emulators.devices.common import (
     HostOptions,
     device_arguments,
     fifo_priority,
+    join_bus,
     read_config,
     run_realtime,
 )
-from hw_emulators.devices.transport import DeviceSession
 from hw_emulators.lab import LabSetup
 from hw_emulators.models import two_link
 from hw_emulators.scene.renderer import MarkerPose, SceneModel, SceneRenderer, SensorModel, unit_noise
@@ -354,7 +354,7 @@ def lockstep_component(config: Mapping, bus, serial_link=None, seed: int = 0, ca
 def main(argv: list[str] | None = None) -> int:
     args = device_arguments("python -m hw_emulators.devices.camera").parse_args(argv)
     config = read_config(args.config)
-    session = DeviceSession(tuple(args.connect))
+    session = join_bus(args, "python -m hw_emulators.devices.camera")
     try:
         # in real time the loop wakes three times a frame, one of them just after each exposure has ended: a frame
         # that falls due during a slow one is rendered a third of a frame later, not dropped with its period

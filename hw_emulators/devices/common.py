@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
+from hw_emulators.devices.transport import DeviceSession
 from rt_pipeline.rt.clock import RealClock
 from rt_pipeline.rt.handshake import CONTROL_KEY, ControlChannel, control_key, wait_for_start
 from rt_pipeline.rt.host import CpuLatencyRequest, end_with_launcher, lock_memory
@@ -74,6 +75,9 @@ def device_arguments(prog: str, serial: bool = False) -> argparse.ArgumentParser
     parser.add_argument("--control-key", default=None, metavar="FILE", help="the run's control key (RUN_DIR/"
                         "control.key): only commands signed with it are taken (default: the key the launcher "
                         "hands its processes; none for a device started by hand, which then takes any command)")
+    parser.add_argument("--zenoh-config", default=None, metavar="FILE", help="a zenoh config file to join the "
+                        "bus with: in a secured run (bus.security) the device's role file, RUN_DIR/security/"
+                        "<device>.json5 (default: the open bus)")
     if serial:
         parser.add_argument("--serial", required=True, help="pyserial URL of the velocity link's sending end")
     return parser
@@ -85,6 +89,16 @@ def fifo_priority(args: argparse.Namespace, config: dict, key: str = "fifo_prior
     if args.fifo is not None:
         return args.fifo
     return int(config.get("realtime", {}).get(key, 0)) or None
+
+
+def join_bus(args: argparse.Namespace, prog: str) -> DeviceSession:
+    """The device's session on the run's bus from ``--connect`` and ``--zenoh-config``; a session zenoh refuses
+    (a wrong password, no router at the endpoint, a bad file) is one line on stderr and exit status 2."""
+    try:
+        return DeviceSession(tuple(args.connect), zenoh_config_file=args.zenoh_config)
+    except Exception as exc:  # zenoh.ZError or ConfigError: both say what was refused
+        print(f"{prog}: cannot join the bus at {', '.join(args.connect)}: {exc}", file=sys.stderr, flush=True)
+        raise SystemExit(2) from None
 
 
 def read_config(path: str) -> dict:

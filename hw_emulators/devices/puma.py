@@ -22,12 +22,12 @@ from hw_emulators.devices.common import (
     HostOptions,
     device_arguments,
     fifo_priority,
+    join_bus,
     read_config,
     run_realtime,
 )
 from hw_emulators.devices.serial_sender import SerialSender
 from hw_emulators.devices.state_batch import StateBatcher
-from hw_emulators.devices.transport import DeviceSession
 from hw_emulators.lab import LabSetup
 from hw_emulators.models import puma560
 from rt_pipeline.wire import keys
@@ -136,7 +136,7 @@ def lockstep_component(config: Mapping, bus, serial_link, seed: int = 0, cache: 
 def main(argv: list[str] | None = None) -> int:
     args = device_arguments("python -m hw_emulators.devices.puma", serial=True).parse_args(argv)
     config = read_config(args.config)
-    session = DeviceSession(tuple(args.connect))
+    session = join_bus(args, "python -m hw_emulators.devices.puma")
     sender = SerialSender(args.serial, baudrate=int(config.get("link", {}).get("baudrate", 115200)),
                           paced=bool(config.get("link", {}).get("paced", True))).start()
     try:

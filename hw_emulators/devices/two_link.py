@@ -18,11 +18,11 @@ from hw_emulators.devices.common import (
     HostOptions,
     device_arguments,
     fifo_priority,
+    join_bus,
     read_config,
     run_realtime,
 )
 from hw_emulators.devices.state_batch import StateBatcher
-from hw_emulators.devices.transport import DeviceSession
 from hw_emulators.lab import LabSetup
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import encode_robot_state
@@ -84,7 +84,7 @@ def lockstep_component(config: Mapping, bus, serial_link=None, seed: int = 0, ca
 def main(argv: list[str] | None = None) -> int:
     args = device_arguments("python -m hw_emulators.devices.two_link").parse_args(argv)
     config = read_config(args.config)
-    session = DeviceSession(tuple(args.connect))
+    session = join_bus(args, "python -m hw_emulators.devices.two_link")
     try:
         return run_realtime(TwoLinkDevice(config, session), session, fifo_priority(args, config),
                             peer_stale_s=float(config.get("realtime", {}).get("peer_stale_s", 0.5)),

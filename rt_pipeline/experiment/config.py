@@ -253,6 +253,11 @@ class BusSection:
     state_batch: int = _f(10, lo=1, hi=100, doc="ticks of the robots' 1 kHz state and truth streams sent in one "
                           "message (every sample kept; a batch goes out at once when a camera exposure ends; "
                           "1: every sample alone)")
+    security: str = _f("run", doc="'run': the launcher is the bus's router and admits only the run's processes, "
+                                  "each with a role's user name and password made fresh for the run and an "
+                                  "access-control list (RUN_DIR/security/, files 0600); 'off': an open peer bus "
+                                  "that any local process can join; or a folder written by `python -m "
+                                  "rt_pipeline.io.security write DIR` (router.json5 and a <role>.json5 per role)")
     sample_window_s: float = _f(DEFAULT_SAMPLE_WINDOW_S, lo=0.01, hi=86400.0,
                                 doc="a device's message (a pose, a frame) stamped further than this from its "
                                     "receiver's clock is dropped and counted, never used")
@@ -793,6 +798,13 @@ def _check_bus(cfg: ExperimentConfig, fail: typing.Callable[[str, str], None]) -
     if m is None or int(m["port"]) > 65535:
         fail("bus.hub", f"{cfg.bus.hub!r} is not a zenoh TCP endpoint tcp/HOST:PORT (e.g. tcp/127.0.0.1:7447; "
                         "port 0 picks a free one)")
+    if cfg.bus.security not in ("off", "run"):
+        from rt_pipeline.io.security import security_dir_problem  # zenoh's import, only for a folder to check
+
+        problem = security_dir_problem(cfg.bus.security)
+        if problem:
+            fail("bus.security", f"{cfg.bus.security!r} is neither 'off', 'run' nor a usable security folder: "
+                                 f"{problem}")
     for device in cfg.devices.wait_for:
         if getattr(cfg.devices, device) != "external":
             fail("devices.wait_for", f"{device!r} is not 'external' (devices.{device} = "

@@ -7,7 +7,7 @@ an ephemeral loopback port and connects to one hub endpoint; gossip then meshes 
 across machines, give ``listen``/``connect`` endpoints on the machines' addresses or a router (``mode`` "client").
 
 ``BusConfig(zenoh_config_file=...)`` loads a zenoh JSON5 config file (user/password authentication and access
-control, ``rt_pipeline.io.security`` and configs/security/) and fills in our loopback settings for every key the
+control, ``rt_pipeline.io.security``, docs/SECURITY.md) and fills in our loopback settings for every key the
 file leaves unset. ``BusConfig.warnings()`` checks the effective config (listening on all interfaces, multicast
 scouting on) and ``Bus`` prints those warnings on stderr when it joins the bus, so every ``rtp`` process says so.
 
@@ -33,6 +33,7 @@ import zenoh
 
 from rt_pipeline.errors import ConfigError
 from rt_pipeline.rt.clock import RealClock
+from rt_pipeline.rt.zenoh_config import session_config
 from rt_pipeline.wire.messages import RobotState
 from rt_pipeline.wire.qos import session_settings, stream_qos
 
@@ -68,19 +69,7 @@ class BusConfig:
 
     def zenoh_config(self) -> zenoh.Config:
         settings = session_settings(self.mode, self.listen, self.connect, self.multicast_scouting, self.shared_memory)
-        if self.zenoh_config_file is None:
-            config = zenoh.Config()
-            for key, value in settings:
-                config.insert_json5(key, value)
-        else:
-            config = _load_zenoh_file(Path(self.zenoh_config_file))
-            stock = zenoh.Config()
-            for key, value in settings:
-                if config.get_json(key) == stock.get_json(key):  # the file leaves it at zenoh's default
-                    config.insert_json5(key, value)
-        for key, value in self.extra:
-            config.insert_json5(key, value)
-        return config
+        return session_config(settings, self.zenoh_config_file, self.extra)
 
     def warnings(self) -> list[str]:
         """Config checks a user should hear about (listening on all interfaces, multicast scouting)."""
@@ -123,23 +112,6 @@ def zenoh_config_warnings(config: zenoh.Config) -> list[str]:
     if multicast is None or multicast:  # unset means zenoh's default: on
         out.append("zenoh multicast scouting is on: scouting packets go out on the external interface")
     return out
-
-
-def _load_zenoh_file(path: Path) -> zenoh.Config:
-    """A zenoh config file, with problems raised as one-line ``ConfigError``s naming the file (and key)."""
-    try:
-        config = zenoh.Config.from_file(str(path))
-    except Exception as exc:  # zenoh.ZError; the message names the line and what is wrong
-        message = re.sub(r" at /\S+\.rs:\d+\.?", "", str(exc)).strip()
-        raise ConfigError(path, "", f"not a valid zenoh config: {message}") from None
-    key = "transport/auth/usrpwd/dictionary_file"
-    dictionary = json.loads(config.get_json(key))
-    if dictionary is not None:
-        resolved = (path.parent / dictionary).resolve()
-        if not resolved.is_file():
-            raise ConfigError(path, key, f"user-password dictionary not found: {resolved}")
-        config.insert_json5(key, json.dumps(str(resolved)))
-    return config
 
 
 class Bus:

@@ -26,17 +26,18 @@ publishers see their subscribers: ``Publisher.matching_status``; without it a pu
 ``default_permission`` is deny. A wrong user name or password fails the link at the handshake: a client's
 ``zenoh.open`` raises, a peer's opens but stays alone.
 
-Files (``write_configs``; the shipped example is configs/security/): ``router.json5`` (mode router, listens on
-the hub, the dictionary and the ACL), ``<role>.json5`` (mode client, the role's user and password, no
-listeners; the hub to connect to comes from ``BusConfig.connect``) and ``credentials.txt`` (zenoh's dictionary
-format: one ``user:password`` a line). Use them with ``BusConfig(zenoh_config_file=...)`` (``role_bus_config``)::
+Files (``write_configs``): ``router.json5`` (mode router, listens on the hub, the dictionary and the ACL),
+``<role>.json5`` (mode client, the role's user and password, no listeners; the hub to connect to comes from
+``BusConfig.connect``) and ``credentials.txt`` (zenoh's dictionary format: one ``user:password`` a line), each
+with fresh random passwords unless given, written readable by their owner only (the role files hold their
+password in clear: zenoh's usrpwd needs it). Nothing with a password ships with the project. Use them with
+``BusConfig(zenoh_config_file=...)`` (``role_bus_config``)::
 
-    python -m rt_pipeline.io.security write DIR [--hub tcp/127.0.0.1:7447] [--random-passwords]
+    python -m rt_pipeline.io.security write DIR [--hub tcp/127.0.0.1:7447]
     python -m rt_pipeline.io.security router DIR/router.json5      # the hub, until Ctrl-C
 
-The passwords of ``EXAMPLE_PASSWORDS`` are published examples: write your own set (``--random-passwords``)
-before anything runs on a network. The role files hold their password in clear (zenoh's usrpwd needs it), so
-they are written readable by their owner only.
+``rtp run`` secures its bus this way by default (``bus.security = "run"``: a folder made for each run, the
+launcher's session the router; ``run_security``), or with a folder written as above (``bus.security = DIR``).
 """
 
 from __future__ import annotations
@@ -51,11 +52,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+from rt_pipeline.errors import ConfigError
 from rt_pipeline.io.bus import Bus, BusConfig
 from rt_pipeline.io.files import write_private
+from rt_pipeline.rt.zenoh_config import load_zenoh_file
 from rt_pipeline.wire import keys
 
-SECURITY_DIR = Path(__file__).resolve().parents[2] / "configs" / "security"
 DEFAULT_HUB = "tcp/127.0.0.1:7447"
 CREDENTIALS_FILE = "credentials.txt"
 ROUTER = "router"
@@ -75,20 +77,20 @@ ROLES: dict[str, Role] = {
     "workstation": Role(("rtp/workstation/**", "rtp/observer/**"), ("rtp/camera/**", CONTROL)),
     "launcher": Role(("rtp/launcher/**",), ("rtp/**",)),
 }
-# Published with the project: EXAMPLES ONLY, replace them (--random-passwords) before any run on a network.
-EXAMPLE_PASSWORDS: dict[str, str] = {role: f"EXAMPLE-ONLY-{role}-change-me" for role in ROLES}
 ANNOUNCE_SUBSCRIBERS = "announce-subscribers"
 
 
 def access_control(roles: Mapping[str, Role] = ROLES) -> dict:
     """The router's ``access_control`` section: default deny, one subject (user name) and policy per role."""
+    announced = sorted({key for role in roles.values() for key in role.subscribes})
     rules = [{"id": ANNOUNCE_SUBSCRIBERS, "flows": ["egress"], "messages": ["declare_subscriber"],
-              "permission": "allow", "key_exprs": ["rtp/**"]}]
+              "permission": "allow", "key_exprs": announced}]
     subjects, policies = [], []
     for name, role in roles.items():
-        mine = [(f"{name}-put", "ingress", "put", role.puts),
-                (f"{name}-subscribe", "ingress", "declare_subscriber", role.subscribes),
-                (f"{name}-receive", "egress", "put", role.subscribes)]
+        mine = [rule for rule in ((f"{name}-put", "ingress", "put", role.puts),
+                                  (f"{name}-subscribe", "ingress", "declare_subscriber", role.subscribes),
+                                  (f"{name}-receive", "egress", "put", role.subscribes))
+                if rule[3]]  # zenoh refuses a rule on no key expression
         rules += [{"id": rule_id, "flows": [flow], "messages": [message], "permission": "allow",
                    "key_exprs": list(key_exprs)} for rule_id, flow, message, key_exprs in mine]
         subjects.append({"id": name, "usernames": [name]})
@@ -121,37 +123,33 @@ def client_config(role: str, password: str) -> dict:
     }
 
 
-def _json5_text(title: str, body: dict, example: bool) -> str:
+def _json5_text(title: str, body: dict) -> str:
     lines = [f"// {title}", "// Written by `python -m rt_pipeline.io.security write` (rt_pipeline/io/security.py "
-             "documents the rules); regenerate rather than edit."]
-    if example:
-        lines.append("// EXAMPLE PASSWORDS, published with the project: write your own set "
-                     "(--random-passwords) before any run on a network.")
+             "documents the rules); regenerate rather than edit. Holds or names passwords: keep it mode 0600."]
     return "\n".join(lines) + "\n" + json.dumps(body, indent=2) + "\n"
 
 
 def write_configs(out_dir: str | Path, hub: str = DEFAULT_HUB, passwords: Mapping[str, str] | None = None,
                   roles: Mapping[str, Role] = ROLES) -> dict[str, Path]:
-    """Write router.json5, one <role>.json5 per role and credentials.txt into ``out_dir``; their paths by role
-    (``"router"``, the role names, ``"credentials"``). ``passwords`` default to ``EXAMPLE_PASSWORDS``."""
-    example = passwords is None
-    passwords = dict(EXAMPLE_PASSWORDS if passwords is None else passwords)
+    """Write router.json5, one <role>.json5 per role and credentials.txt into ``out_dir`` (files 0600); their
+    paths by role (``"router"``, the role names, ``"credentials"``). ``passwords`` default to fresh random ones."""
+    passwords = dict(random_passwords(roles) if passwords is None else passwords)
     for role in roles:
         password = passwords.get(role, "")
         if not password or any(c in password for c in ":\r\n") or password != password.strip():
             raise ValueError(f"role {role!r} needs a password without ':', line breaks or surrounding spaces")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out.mkdir(mode=0o700, parents=True, exist_ok=True)
     paths = {ROUTER: out / "router.json5", "credentials": out / CREDENTIALS_FILE}
     write_private(paths["credentials"], "".join(f"{role}:{passwords[role]}\n" for role in roles))
     write_private(paths[ROUTER], _json5_text(
         "zenoh router (the bus hub): user/password authentication and the access-control list. The dictionary "
-        "path is relative to this file.", router_config(hub, CREDENTIALS_FILE, roles), example))
+        "path is relative to this file.", router_config(hub, CREDENTIALS_FILE, roles)))
     for role in roles:
         paths[role] = out / f"{role}.json5"
         write_private(paths[role], _json5_text(
             f"zenoh client of role {role}; connect endpoints come from BusConfig.connect.",
-            client_config(role, passwords[role]), example))
+            client_config(role, passwords[role])))
     return paths
 
 
@@ -159,7 +157,73 @@ def random_passwords(roles: Mapping[str, Role] = ROLES) -> dict[str, str]:
     return {role: secrets.token_urlsafe(24) for role in roles}
 
 
-def role_bus_config(role: str, config_dir: str | Path = SECURITY_DIR, hub: str = DEFAULT_HUB) -> BusConfig:
+RUN_SECURITY_DIR = "security"
+RUN_ROLES = ("puma", "two_link", "camera", "workstation")  # the processes a run starts or admits
+
+
+@dataclass(frozen=True)
+class RunSecurity:
+    """A run's secured bus: the folder of its router file and role files (``write_configs``).
+
+    The launcher's own session is the router (``router_bus``), listening on the run's hub whatever endpoint the
+    folder's router.json5 names; each process joins with ``--zenoh-config role_file(ROLE)``."""
+
+    folder: Path
+    fresh: bool  # made for this run (setting "run"), not a user's folder
+
+    def router_bus(self, hub: str) -> BusConfig:
+        return BusConfig(zenoh_config_file=str(self.folder / "router.json5"),
+                         extra=(("listen/endpoints", json.dumps([hub])),))
+
+    def role_file(self, role: str) -> Path:
+        return self.folder / f"{role}.json5"
+
+
+def run_security(setting: str, run_dir: str | Path, hub: str) -> RunSecurity | None:
+    """The run's security from ``bus.security``: None for "off"; for "run", fresh random passwords written into
+    RUN_DIR/security (folder 0700, files 0600); otherwise the user's folder as it is."""
+    if setting == "off":
+        return None
+    if setting != "run":
+        return RunSecurity(Path(setting).resolve(), fresh=False)
+    folder = Path(run_dir) / RUN_SECURITY_DIR
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    folder.chmod(0o700)
+    write_configs(folder, hub=hub)
+    return RunSecurity(folder.resolve(), fresh=True)
+
+
+def security_dir_problem(folder: str | Path) -> str:
+    """Why ``folder`` cannot secure a run ("" when it can): it must hold router.json5 (a valid zenoh file
+    whose dictionary exists) and a role file per process of a run."""
+    path = Path(folder)
+    if not path.is_dir():
+        return f"no folder {path.resolve()}"
+    missing = [name for name in ("router.json5", *(f"{role}.json5" for role in RUN_ROLES))
+               if not (path / name).is_file()]
+    if missing:
+        return (f"{', '.join(missing)} missing in {path.resolve()} (write a folder with "
+                "`python -m rt_pipeline.io.security write DIR`)")
+    try:
+        load_zenoh_file(path / "router.json5")
+    except ConfigError as exc:
+        return str(exc)
+    return ""
+
+
+def security_warnings(folder: str | Path) -> list[str]:
+    """Files of a security folder that hold passwords and that others can read: one warning each."""
+    path = Path(folder)
+    out = []
+    for name in sorted(p.name for p in path.iterdir() if p.suffix in (".json5", ".txt")):
+        mode = (path / name).stat().st_mode & 0o777
+        if mode & 0o077:
+            out.append(f"{path / name} holds passwords and is readable by others (mode {mode:04o}): "
+                       f"chmod 600 {path / name}")
+    return out
+
+
+def role_bus_config(role: str, config_dir: str | Path, hub: str = DEFAULT_HUB) -> BusConfig:
     """The BusConfig of ``role`` (or the router) from a folder written by ``write_configs``."""
     if role != ROUTER and role not in ROLES:
         raise ValueError(f"unknown role {role!r} (allowed: {ROUTER}, {', '.join(ROLES)})")
@@ -175,12 +239,11 @@ def main(argv: list[str] | None = None) -> int:
     w = sub.add_parser("write", help="write router.json5, <role>.json5 and credentials.txt into a folder")
     w.add_argument("out_dir")
     w.add_argument("--hub", default=DEFAULT_HUB, help=f"the router's listen endpoint (default {DEFAULT_HUB})")
-    w.add_argument("--random-passwords", action="store_true", help="fresh random passwords instead of the examples")
     r = sub.add_parser("router", help="run the hub router of a written folder until Ctrl-C")
     r.add_argument("config", help="router.json5")
     args = parser.parse_args(argv)
     if args.command == "write":
-        paths = write_configs(args.out_dir, args.hub, random_passwords() if args.random_passwords else None)
+        paths = write_configs(args.out_dir, args.hub)
         for name, path in paths.items():
             print(f"{name:12s} {path}")
         return 0

@@ -5,7 +5,11 @@ the same time and under the same load, side measurements:
 
 * a side publisher process sends, interleaved at 100 Hz (velocity and frame every third tick), the pipeline's
   message types through our ``Bus`` path (per-stream QoS, encoded messages, FIFO subscriber read by a thread, as
-  the workstation reads) and the same payload sizes through a bare zenoh put / callback subscriber;
+  the workstation reads) and the same payload sizes through a bare zenoh put / callback subscriber, on an open
+  side bus of its own (one peer link, as the open run's processes mesh);
+* the same bare puts through a secured side bus: a router process with user/password authentication and an
+  access-control list between two authenticated clients, as a secured run's messages cross the launcher's
+  router (``security``: what the secured bus adds on the end-to-end path);
 * a bare pseudo-terminal: a writer process on a raw pty, a blocking ``os.read`` here (the serial baseline);
 * a second serial link in the pacing the pipeline does not use (paced at the configured baud or unpaced), a
   pty relay as the launcher runs it, a sender process and a ``SerialReader``;
@@ -38,13 +42,15 @@ import zenoh
 from rich.console import Console
 from rich.table import Table
 
-from rt_pipeline.errors import DesignError, WireError
+from rt_pipeline.errors import DesignError, LaunchError, WireError
 from rt_pipeline.experiment.config import ExperimentConfig
-from rt_pipeline.io.bus import Bus, BusConfig
+from rt_pipeline.io.bus import Bus, BusConfig, free_tcp_port
 from rt_pipeline.io.recorder import read_recording
+from rt_pipeline.io.security import Role, random_passwords, write_configs
 from rt_pipeline.io.serial_link import PtyPair, SerialReader
 from rt_pipeline.launch.realtime import run_realtime
 from rt_pipeline.rt.loop_probe import read_probe, run_probe_process
+from rt_pipeline.rt.zenoh_config import session_config
 from rt_pipeline.wire.messages import CameraVelocity, FrameHeader, RobotState, peek_header
 from rt_pipeline.wire.qos import session_settings
 from rt_pipeline.wire.velocity_frame import FRAME_SIZE, wire_time_ns
@@ -57,6 +63,7 @@ GOALS = {
     "end_to_end_p50": 6000.0, "end_to_end_p99": 20000.0, "end_to_end_over_compute_p50": 1.3,
     "serial_unpaced_p99_over_bare": 2.0, "serial_paced_over_wire_p50": 500.0, "zenoh_ratio_p50": 1.5,
     "loop_lateness_p99_over_probe": 1.5, "loop_missed_per_1000": 1.0, "cpu_total_cores": 0.6,
+    "security_cost": 0.05,
 }
 
 
@@ -125,19 +132,22 @@ class _ZenohSide:
 SIDE_PUBLISHER = "rt_pipeline.launch.bench"
 
 
-def side_publisher(hub: str, duration_s: float, rate_hz: float = SIDE_RATE_HZ) -> int:
-    """The side publisher process: interleaves ours and bare puts of each payload kind for ``duration_s``."""
+def side_publisher(hub: str, duration_s: float, rate_hz: float = SIDE_RATE_HZ,
+                   secured_hub: str | None = None, secured_file: str | None = None) -> int:
+    """The side publisher process: interleaves ours and bare puts of each payload kind for ``duration_s``, on the
+    open side bus at ``hub`` and, with ``secured_hub``, bare puts through the secured side bus's router as the
+    client of ``secured_file``."""
     bus = Bus(BusConfig(connect=(hub,)))
-    conf = zenoh.Config()
-    for key, value in session_settings(connect=(hub,)):
-        conf.insert_json5(key, value)
-    bare = zenoh.open(conf)
+    bare = zenoh.open(session_config(session_settings(connect=(hub,))))
+    secured = zenoh.open(session_config(session_settings(connect=(secured_hub,)), secured_file)) \
+        if secured_hub else None
     try:
         ours = {k: bus.publisher(f"bench/ours/{k}") for k in _ZenohSide.KINDS}
         raw = {k: bare.declare_publisher(f"bench/bare/{k}") for k in _ZenohSide.KINDS}
+        guarded = {k: secured.declare_publisher(f"bench/secured/{k}") for k in _ZenohSide.KINDS} if secured else {}
         deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline and not all(p.matching_status.matching for p in (*ours.values(),
-                                                                                            *raw.values())):
+        while time.monotonic() < deadline and not all(p.matching_status.matching for p in (
+                *ours.values(), *raw.values(), *guarded.values())):
             time.sleep(0.01)
         pixels = bytes(640 * 480)
         sizes = {"velocity": len(CameraVelocity(0, 0, (0.0,) * 3, (0.0,) * 3).encode()),
@@ -163,12 +173,55 @@ def side_publisher(hub: str, duration_s: float, rate_hz: float = SIDE_RATE_HZ) -
                 else:
                     ours[kind].put(FrameHeader(k, now, 640, 480, 640, FrameHeader.GREY8, 8_000_000).encode()
                                    + pixels)
-                raw[kind].put(time.monotonic_ns().to_bytes(8, "little") + fillers[kind])
+                # the two bare puts in turns, so neither always goes first
+                for pub in ((raw[kind], guarded.get(kind)) if k % 2 else (guarded.get(kind), raw[kind])):
+                    if pub is not None:
+                        pub.put(time.monotonic_ns().to_bytes(8, "little") + fillers[kind])
         time.sleep(0.3)
         return 0
     finally:
+        if secured is not None:
+            secured.close()
         bare.close()
         bus.close()
+
+
+#: the secured side bus's two clients: what they may put and receive through its router
+SIDE_ROLES = {"bench_pub": Role(("bench/secured/**",), ()), "bench_sub": Role((), ("bench/secured/**",))}
+
+
+class _SecuredSide:
+    """The secured side bus: a router process (authentication, ACL) with fresh passwords, and the receiving
+    client here; bare callbacks as on the open side, so the two differ only by the router's hop and checks."""
+
+    def __init__(self, folder: Path) -> None:
+        self.hub = f"tcp/127.0.0.1:{free_tcp_port()}"
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        self.files = write_configs(folder, hub=self.hub, passwords=random_passwords(SIDE_ROLES), roles=SIDE_ROLES)
+        self.router = subprocess.Popen([sys.executable, "-m", "rt_pipeline.io.security", "router",
+                                        str(self.files["router"])], stdout=subprocess.PIPE, text=True)
+        ready = self.router.stdout.readline().strip() if self.router.stdout else ""
+        if ready != "READY":
+            _finish(self.router, 1.0)
+            raise LaunchError(f"rtp bench: the secured side bus's router did not start (said {ready!r})")
+        self.bus = Bus(BusConfig(connect=(self.hub,), zenoh_config_file=str(self.files["bench_sub"])))
+        self.bare: dict[str, list[tuple[int, bytes]]] = {k: [] for k in _ZenohSide.KINDS}
+        self._subs = [self.bus.session.declare_subscriber(f"bench/secured/{kind}", _stamp_sink(self.bare[kind], 8))
+                      for kind in _ZenohSide.KINDS]
+
+    def publisher_args(self) -> list[str]:
+        return [self.hub, str(self.files["bench_pub"])]
+
+    def bare_us(self, kind: str) -> list[float]:
+        return [(t - int.from_bytes(stamp, "little")) / 1e3 for t, stamp in self.bare[kind]]
+
+    def close(self) -> None:
+        for s in self._subs:
+            with contextlib.suppress(Exception):
+                s.undeclare()
+        self.bus.close()
+        self.router.terminate()
+        _finish(self.router, 5.0)
 
 
 _BARE_PTY_WRITER = r"""
@@ -310,11 +363,14 @@ def run_bench(cfg: ExperimentConfig, out_dir: Path, seed: int = 0, status: bool 
     run_dir.mkdir(parents=True, exist_ok=True)
     sides: dict = {}
 
-    def attach(bus, hub: str) -> None:
-        sides["zenoh"] = _ZenohSide(bus)
+    def attach(bus, _hub: str) -> None:
+        side_hub = f"tcp/127.0.0.1:{free_tcp_port()}"
+        sides["side_bus"] = Bus(BusConfig(listen=(side_hub,)))
+        sides["zenoh"] = _ZenohSide(sides["side_bus"])
+        sides["secured"] = _SecuredSide(run_dir / "side_security")
         sides["probes"] = _Probes(bus)
-        sides["publisher"] = subprocess.Popen([sys.executable, "-m", SIDE_PUBLISHER, "side-publisher", hub,
-                                               str(side_s + 3.0)])
+        sides["publisher"] = subprocess.Popen([sys.executable, "-m", SIDE_PUBLISHER, "side-publisher", side_hub,
+                                               str(side_s + 3.0), *sides["secured"].publisher_args()])
         sides["pty"] = _BarePty(side_s + 3.0)
         sides["serial"] = _SideSerial(run_dir, side_s + 3.0, paced=not cfg.link.paced, baudrate=cfg.link.baudrate)
         # the robots' loop with nothing in it, at their priority, under the same load (baselines.loop)
@@ -329,7 +385,7 @@ def run_bench(cfg: ExperimentConfig, out_dir: Path, seed: int = 0, status: bool 
         timer.cancel()
         if "publisher" in sides:
             _finish(sides["publisher"], 15.0)
-        for name in ("pty", "serial", "zenoh", "probes"):
+        for name in ("pty", "serial", "zenoh", "secured", "probes", "side_bus"):
             if name in sides:
                 sides[name].close()
         if "loop" in sides:
@@ -378,10 +434,18 @@ def _assemble(cfg, rec, result: dict, sides: dict, micro: dict, recording: Path)
                        "lateness_p99_us": st["lateness_us"]["p99"]}
         if "render_us" in st:
             stages["render"] = st["render_us"]
+    secured = sides["secured"]
+    for kind in zen.KINDS:
+        samples[f"zenoh_secured_{kind}"] = secured.bare_us(kind)
+        stages[f"zenoh_secured_{kind}"] = percentiles(samples[f"zenoh_secured_{kind}"])
     baselines = {f"zenoh_{kind}": percentiles(zen.bare_us(kind)) for kind in zen.KINDS}
+    for kind in zen.KINDS:
+        baselines[f"zenoh_secured_{kind}"] = baselines[f"zenoh_{kind}"]
     baselines["pty"] = percentiles(sides["pty"].samples)
     wire_us = wire_time_ns(ENCODED_FRAME_BYTES, cfg.link.baudrate) / 1e3
     ratios = {f"zenoh_{k}": _ratio(stages[f"zenoh_{k}"], baselines[f"zenoh_{k}"]) for k in zen.KINDS}
+    ratios |= {f"zenoh_secured_{k}": _ratio(stages[f"zenoh_secured_{k}"], baselines[f"zenoh_{k}"])
+               for k in zen.KINDS}
     ratios["serial_velocity"] = _ratio(stages["serial_velocity"], baselines["pty"])
     ratios["serial_velocity_p99"] = _ratio(stages["serial_velocity"], baselines["pty"], "p99")
     probe = sides.get("loop_probe", {})
@@ -405,9 +469,23 @@ def _assemble(cfg, rec, result: dict, sides: dict, micro: dict, recording: Path)
                    "paced_p50_minus_wire_us": stages["serial_velocity_paced"]["p50"] - wire_us},
         "counters": result.get("counters", {}),
         "cpu": result.get("cpu", {}),
+        "security": _security_cost(cfg, stages, baselines),
     }
     report["goals"] = _goals(report)
     return BenchResult(report, samples)
+
+
+def _security_cost(cfg: ExperimentConfig, stages: dict, baselines: dict) -> dict:
+    """What the secured bus adds to the end-to-end latency: on that path two messages cross the bus (the pose
+    at the exposure's end to the camera, state-sized; the frame to the workstation), each one router hop
+    more than on the open bus. p50 of the secured side bus less the open one, per message, over end to end."""
+    added = {kind: stages[f"zenoh_secured_{kind}"]["p50"] - baselines[f"zenoh_{kind}"]["p50"]
+             for kind in ("state", "frame")}
+    e2e = stages.get("end_to_end", {}).get("p50", float("nan"))
+    total = added["state"] + added["frame"]
+    return {"run": cfg.bus.security, "added_p50_us": added, "added_end_to_end_p50_us": total,
+            "end_to_end_p50_us": e2e, "fraction_of_end_to_end": total / e2e if e2e > 0 else float("nan"),
+            "path": "pose to camera (state-sized) + frame to workstation: one router hop each"}
 
 
 def _ratio(ours: dict, base: dict, q: str = "p50") -> float:
@@ -428,6 +506,7 @@ def _goals(r: dict) -> dict:
         "zenoh_velocity_p50_within_1.5x_bare": (ratios["zenoh_velocity"], g["zenoh_ratio_p50"]),
         "zenoh_state_p50_within_1.5x_bare": (ratios["zenoh_state"], g["zenoh_ratio_p50"]),
         "cpu_total_at_most_0.6_core": (r["cpu"].get("total", nan), g["cpu_total_cores"] + 1e-9),
+        "secured_bus_under_5pct_of_end_to_end": (r["security"]["fraction_of_end_to_end"], g["security_cost"]),
     }
     for name in ("puma", "two_link"):
         if name in loops:
@@ -455,6 +534,14 @@ def print_table(report: dict, console=None) -> None:
     for name, g in report["goals"].items():
         goals.add_row(name, _fmt(g["measured"]), _fmt(g["goal"]), "yes" if g["met"] else "[bold red]no[/]")
     console.print(goals)
+    sec = report.get("security")
+    if sec:
+        added = sec["added_p50_us"]
+        console.print(f"secured bus (this run's bus.security = {sec['run']!r}): a router hop adds p50 "
+                      f"{added['state']:.0f} us to a state-sized message and {added['frame']:.0f} us to a frame "
+                      f"(secured side bus less the open one); on the end-to-end path "
+                      f"{sec['added_end_to_end_p50_us']:.0f} us of {sec['end_to_end_p50_us']:.0f} us p50 = "
+                      f"{100 * sec['fraction_of_end_to_end']:.1f} %")
     cpu = report.get("cpu", {})
     if cpu.get("per_process"):
         table = Table(title=f"CPU over the measured run ({cpu['seconds']:.1f} s): cores = CPU s per s")
@@ -515,11 +602,13 @@ def plot(result: BenchResult, path: Path) -> Path:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m rt_pipeline.launch.bench side-publisher HUB SECONDS``: the side publisher process of
-    ``rtp bench``."""
+    """``python -m rt_pipeline.launch.bench side-publisher HUB SECONDS [SECURED_HUB CLIENT_FILE]``: the side
+    publisher process of ``rtp bench``."""
     args = list(sys.argv[1:] if argv is None else argv)
     if len(args) == 3 and args[0] == "side-publisher":
         return side_publisher(args[1], float(args[2]))
+    if len(args) == 5 and args[0] == "side-publisher":
+        return side_publisher(args[1], float(args[2]), secured_hub=args[3], secured_file=args[4])
     print(main.__doc__, file=sys.stderr)
     return 2
 

@@ -30,6 +30,7 @@ from rt_pipeline.faults.workstation import MODULE as FAULTY_WORKSTATION
 from rt_pipeline.io.bus import Bus, BusConfig, resolve_hub
 from rt_pipeline.io.files import write_private
 from rt_pipeline.io.recorder import RecorderProcess
+from rt_pipeline.io.security import run_security, security_warnings
 from rt_pipeline.io.serial_link import PtyPair
 from rt_pipeline.launch.devices import DEVICE_ORDER
 from rt_pipeline.nodes.workstation import MODULE as WORKSTATION
@@ -249,29 +250,35 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
     cfg = dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, hub=hub))  # the run's config names its hub
     resolved = run_dir / "config.json"
     resolved.write_text(json.dumps(cfg.to_dict()))
+    security = run_security(cfg.bus.security, run_dir, hub)
+    control_key = secrets.token_bytes(32)  # this run's: commands signed with it are the only ones taken
+    write_private(run_dir / CONTROL_KEY_FILE, control_key.hex() + "\n")  # before a device outside may look
+    if security is not None and not security.fresh:
+        for warning in security_warnings(security.folder):
+            print(f"rtp run: warning: {warning}", file=sys.stderr, flush=True)
     try:
-        bus = Bus(BusConfig(listen=(hub,)))
+        bus = Bus(security.router_bus(hub) if security is not None else BusConfig(listen=(hub,)))
     except Exception as exc:  # zenoh raises its own error type for an endpoint it cannot listen on
         raise LaunchError(f"cannot open the bus hub on {hub} (bus.hub): {exc}") from None
     latency = CpuLatencyRequest(cfg.realtime.cpu_latency_us)  # for the whole run, every process's wake-ups
     if latency.note:
         print(f"rtp run: {latency.note}", file=sys.stderr, flush=True)
     puma_end, workstation_end, pty = _serial_ends(cfg, run_dir)
-    print(f"rtp run: bus hub {hub}; serial: workstation {workstation_end}, PUMA "
+    secured = f"secured (role files in {security.folder})" if security is not None else "open to any local process"
+    print(f"rtp run: bus hub {hub}; bus {secured}; serial: workstation {workstation_end}, PUMA "
           f"{puma_end or '(external, not opened here)'}; run config {resolved}", file=sys.stderr, flush=True)
     if cfg.link.inject and puma_end:  # rt_pipeline.faults.serial on the PUMA's end: a bad line, by URL
         puma_end = f"faulty://{puma_end}?{cfg.link.inject}"
     if on_bus is not None:
         on_bus(bus, hub)
     facts = {"mode": "realtime", "seed": seed, "estimator": cfg.observer.estimator, "hub": hub,
+             "security": "off" if security is None else ("run" if security.fresh else str(security.folder)),
              "serial": {"workstation": workstation_end, "puma": puma_end}, "ended": False}
     # the facts known at the start go in first: a file whose launcher was killed still says what run it holds
     recorder = RecorderProcess(recording, cfg.to_dict(), run=facts)
     everything = bus.subscribe_fifo(keys.ALL, 1 << 16)
     health = bus.subscribe_fifo(keys.ALL_HEALTH, 4096)
     control = bus.publisher(keys.LAUNCHER_CONTROL)
-    control_key = secrets.token_bytes(32)  # this run's: commands signed with it are the only ones taken
-    write_private(run_dir / CONTROL_KEY_FILE, control_key.hex() + "\n")
     signer = CommandSigner(control_key)
     stop_recording = threading.Event()
 
@@ -303,6 +310,10 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
     recorder_thread.start()
     processes: list[_Process] = []
     common = ["--config", str(resolved), "--connect", hub]
+
+    def joining(role: str) -> list[str]:
+        return common + (["--zenoh-config", str(security.role_file(role))] if security is not None else [])
+
     failure = None
     faults: list[dict] = []
     watch: _FaultWatch | None = None
@@ -319,9 +330,10 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
                 extra += ["--fifo", str(cfg.realtime.fifo_priority)]
             if device == "camera" and cfg.realtime.camera_fifo_priority:
                 extra += ["--fifo", str(cfg.realtime.camera_fifo_priority)]
-            processes.append(_spawn(device, [module, *common, "--seed", str(seed), *extra], run_dir, control_key))
+            processes.append(_spawn(device, [module, *joining(device), "--seed", str(seed), *extra], run_dir,
+                                    control_key))
         workstation = FAULTY_WORKSTATION if cfg.faults.schedule else WORKSTATION
-        ws_args = [workstation, *common, "--serial", workstation_end]
+        ws_args = [workstation, *joining("workstation"), "--serial", workstation_end]
         processes.append(_spawn("workstation", ws_args, run_dir, control_key))
         names = {p.name for p in processes} | set(cfg.devices.wait_for)
 

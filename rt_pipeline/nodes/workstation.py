@@ -357,9 +357,16 @@ def main(argv: Sequence[str] | None = None, wrap_inputs: InputWrapper | None = N
     parser.add_argument("--serial", required=True, help="pyserial URL of the workstation's end of the link")
     parser.add_argument("--control-key", default=None, metavar="FILE",
                         help="the run's control key (RUN_DIR/control.key; default: the launcher's)")
+    parser.add_argument("--zenoh-config", default=None, metavar="FILE", help="a zenoh config file to join the bus "
+                        "with: in a secured run (bus.security) RUN_DIR/security/workstation.json5")
     args = parser.parse_args(argv)
     cfg = config_from_dict(json.loads(Path(args.config).read_text()), args.config)
-    bus = Bus(BusConfig(connect=tuple(args.connect)))
+    try:
+        bus = Bus(BusConfig(connect=tuple(args.connect), zenoh_config_file=args.zenoh_config))
+    except Exception as exc:  # zenoh.ZError (a wrong password, no router) or ConfigError: one line, status 2
+        print(f"{MODULE}: error: cannot join the bus at {', '.join(args.connect)}: {exc}", file=sys.stderr,
+              flush=True)
+        return 2
     try:
         return run(cfg, bus, args.serial, wrap_inputs, args.control_key)
     except UserError as exc:  # e.g. a frame source refused at open: one line (the launcher shows it), status 2

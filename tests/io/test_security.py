@@ -145,7 +145,8 @@ def test_bus_and_device_sessions_listen_on_loopback_only_without_multicast() -> 
     assert exposure(new) == []
 
 
-def test_the_bench_side_publisher_sessions_stay_on_loopback(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_the_bench_side_publisher_sessions_stay_on_loopback(monkeypatch: pytest.MonkeyPatch,
+                                                             tmp_path: Path) -> None:
     from rt_pipeline.launch import bench
 
     real_open = zenoh.open
@@ -157,16 +158,23 @@ def test_the_bench_side_publisher_sessions_stay_on_loopback(monkeypatch: pytest.
         opened.append((_effective(config), process_sockets() - before))
         return session
 
-    hub = f"tcp/127.0.0.1:{free_tcp_port()}"
-    with Bus(BusConfig(listen=(hub,))) as receiver:
+    hub, secured_hub = (f"tcp/127.0.0.1:{free_tcp_port()}" for _ in range(2))
+    files = security.write_configs(tmp_path, secured_hub, roles=bench.SIDE_ROLES)
+    with Bus(BusConfig(listen=(hub,))) as receiver, \
+            Bus(BusConfig(zenoh_config_file=files[security.ROUTER])) as router:
         receiver.subscribe_fifo("bench/**", 1 << 16)
+        router.subscribe_fifo("bench/**", 1 << 16)
         monkeypatch.setattr(zenoh, "open", recording_open)
-        assert bench.side_publisher(hub, 0.05) == 0
-    assert len(opened) == 2  # its Bus and its bare session
-    for eff, sockets in opened:
+        assert bench.side_publisher(hub, 0.05, secured_hub=secured_hub, secured_file=str(files["bench_pub"])) == 0
+    assert len(opened) == 3  # its Bus, its bare session and its client of the secured side bus
+    for eff, sockets in opened[:2]:
         assert eff["scouting/multicast/enabled"] is False
         assert eff["listen/endpoints"] == ["tcp/127.0.0.1:0"] and eff["connect/endpoints"] == [hub]
         assert exposure(sockets) == []
+    eff, sockets = opened[2]
+    assert eff == {"mode": "client", "listen/endpoints": [], "connect/endpoints": [secured_hub],
+                   "scouting/multicast/enabled": False}
+    assert exposure(sockets) == []
 
 
 @pytest.mark.parametrize("mode", ["ours", "bare"])
@@ -355,35 +363,54 @@ def test_an_invalid_access_control_list_fails_the_router_closed(secured) -> None
 
 
 # -- the config files -------------------------------------------------------------------------------------
-def test_the_shipped_example_is_what_the_generator_writes(tmp_path: Path) -> None:
-    paths = security.write_configs(tmp_path)
-    shipped = sorted(p.name for p in security.SECURITY_DIR.iterdir() if p.name != "README.md")
-    assert shipped == sorted(p.name for p in paths.values())
+def test_nothing_with_a_password_ships_and_written_files_are_owner_only(tmp_path: Path) -> None:
+    generated = {".venv", ".git", "out", ".pytest_cache"}
+    shipped = [p for p in ROOT.rglob("*") if p.suffix in (".json5", ".txt") and not generated & set(p.parts)
+               and p.is_file() and "password" in p.read_text(errors="replace")]
+    assert shipped == []
+    paths = security.write_configs(tmp_path / "sec")
+    assert (tmp_path / "sec").stat().st_mode & 0o077 == 0
     for path in paths.values():
-        assert (security.SECURITY_DIR / path.name).read_text() == path.read_text(), path.name
-        assert path.stat().st_mode & 0o077 == 0  # passwords inside: owner only
-    assert all("EXAMPLE-ONLY" in line for line in paths["credentials"].read_text().splitlines())
-    readme = (security.SECURITY_DIR / "README.md").read_text()
-    assert "EXAMPLE" in readme and "--random-passwords" in readme
+        assert path.stat().st_mode & 0o077 == 0, path.name  # passwords inside: owner only
+    again = security.write_configs(tmp_path / "again")
+    assert paths["credentials"].read_text() != again["credentials"].read_text()  # fresh passwords each time
+    assert security.security_warnings(tmp_path / "sec") == []
+    paths["puma"].chmod(0o644)
+    assert security.security_warnings(tmp_path / "sec") == [
+        f"{paths['puma']} holds passwords and is readable by others (mode 0644): chmod 600 {paths['puma']}"]
 
 
-def test_the_shipped_configs_load_with_loopback_defaults_and_no_warnings() -> None:
-    router = security.role_bus_config(security.ROUTER)
+def test_written_configs_load_with_loopback_defaults_and_no_warnings(tmp_path: Path) -> None:
+    security.write_configs(tmp_path)
+    router = security.role_bus_config(security.ROUTER, tmp_path)
     eff = _effective(router.zenoh_config())
     assert eff == {"mode": "router", "listen/endpoints": [security.DEFAULT_HUB], "connect/endpoints": [],
                    "scouting/multicast/enabled": False}
     dictionary = json.loads(router.zenoh_config().get_json("transport/auth/usrpwd/dictionary_file"))
-    assert dictionary == str((security.SECURITY_DIR / "credentials.txt").resolve())  # relative to the file
+    assert dictionary == str((tmp_path / "credentials.txt").resolve())  # relative to the file
     acl = json.loads(router.zenoh_config().get_json("access_control"))
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
     assert router.warnings() == []
     for role in security.ROLES:
-        config = security.role_bus_config(role)
+        config = security.role_bus_config(role, tmp_path)
         eff = _effective(config.zenoh_config())
         assert eff == {"mode": "client", "listen/endpoints": [], "connect/endpoints": [security.DEFAULT_HUB],
                        "scouting/multicast/enabled": False}
         assert json.loads(config.zenoh_config().get_json("transport/auth/usrpwd/user")) == role
         assert config.warnings() == []
+
+
+def test_a_run_folder_is_checked_before_the_run(tmp_path: Path) -> None:
+    assert "no folder" in security.security_dir_problem(tmp_path / "none")
+    security.write_configs(tmp_path / "sec")
+    assert security.security_dir_problem(tmp_path / "sec") == ""
+    (tmp_path / "sec" / "camera.json5").unlink()
+    assert security.security_dir_problem(tmp_path / "sec").startswith("camera.json5 missing in")
+    run = security.run_security("run", tmp_path / "run_dir", "tcp/127.0.0.1:7447")
+    assert run is not None and run.fresh and run.folder == (tmp_path / "run_dir" / "security").resolve()
+    assert run.folder.stat().st_mode & 0o777 == 0o700
+    assert security.security_dir_problem(run.folder) == ""
+    assert security.run_security("off", tmp_path, "tcp/127.0.0.1:7447") is None
 
 
 def test_each_role_may_put_only_its_own_keys_and_everybody_its_health() -> None:
@@ -432,7 +459,7 @@ def test_a_bad_zenoh_config_file_is_a_one_line_error_naming_it(tmp_path: Path) -
 def test_the_generator_refuses_passwords_zenoh_would_misread(tmp_path: Path) -> None:
     for bad in ("", "a:b", " padded", "two\nlines"):
         with pytest.raises(ValueError, match="password"):
-            security.write_configs(tmp_path, passwords={**security.EXAMPLE_PASSWORDS, "puma": bad})
+            security.write_configs(tmp_path, passwords={**security.random_passwords(), "puma": bad})
     fresh = security.random_passwords()
     assert set(fresh) == set(security.ROLES) and len(set(fresh.values())) == len(fresh)
 

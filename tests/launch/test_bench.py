@@ -44,6 +44,15 @@ def test_rtp_bench_writes_every_stage_baseline_ratio_and_loop(tmp_path):
     assert stages["loop_lateness_puma"]["n"] > 4000  # 1 kHz over the run and its pre-roll
     for name in ("zenoh_velocity", "zenoh_state", "zenoh_frame", "pty"):
         assert report["baselines"][name]["n"] > 50, name
+    for kind in ("velocity", "state", "frame"):  # the secured side bus, beside the open one
+        assert stages[f"zenoh_secured_{kind}"]["n"] > 50, kind
+        assert report["ratios"][f"zenoh_secured_{kind}"] == pytest.approx(
+            stages[f"zenoh_secured_{kind}"]["p50"] / report["baselines"][f"zenoh_{kind}"]["p50"])
+    sec = report["security"]
+    assert sec["run"] == "run"  # the default: the pipeline itself ran on the secured bus
+    assert sec["added_end_to_end_p50_us"] == pytest.approx(sum(sec["added_p50_us"].values()))
+    assert sec["fraction_of_end_to_end"] == pytest.approx(sec["added_end_to_end_p50_us"]
+                                                          / stages["end_to_end"]["p50"])
     for name in ("zenoh_velocity", "zenoh_state", "zenoh_frame", "serial_velocity"):
         ratio = report["ratios"][name]
         assert ratio == pytest.approx(stages[name]["p50"] / report["baselines"][

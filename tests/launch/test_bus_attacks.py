@@ -1,12 +1,20 @@
-"""Forged and stray messages on the open bus of a real-time run, sent by a plain zenoh session written here
-from docs/WIRE.md (struct, json, no project codec): commands without the run's control key, a replayed genuine
+"""Forged and stray messages on the bus of a real-time run, sent by plain zenoh sessions written here from
+docs/WIRE.md and docs/SECURITY.md (struct, json, zenoh's own config keys; no project codec).
+
+On the open bus (``bus.security = "off"``): commands without the run's control key, a replayed genuine
 heartbeat, a pose and a frame stamped an hour ahead, messages on a key of no process. Each is refused and
-counted, and the run ends as a clean run of the same seed does."""
+counted, and the run ends as a clean run of the same seed does.
+
+On the secured bus (the default, ``"run"``): an outsider with no credentials is linked to nobody, one with a
+made-up password is refused at the handshake, and a process holding the PUMA's own credentials may put only
+the PUMA's keys (its forged commands, frames and poses are dropped at the router): nothing of it reaches a
+process, and the run ends as the clean one does."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import struct
 import threading
 import time
@@ -26,6 +34,11 @@ HEADER = struct.Struct("<BBIq")  # type, version, seq, sample_time_ns (WIRE.md, 
 FORGED_COMMANDS = [{"command": "stop"}, {"command": "start", "t0_ns": 0}, {"command": "heartbeat"}]
 REPLAYS = 3
 STRAY = 5
+# Clean real-time runs of this config and seed differ from each other by the host's timing alone: 9 runs on a
+# 2-core VM gave RMS x 0.48-0.65 mm, y 7.6-9.6 mm, z 3.6-12.9 mm. A forgery that got through moved an axis by
+# 0.2-1.2 m. So "the same run" is: within the spread of same-seed runs, with margin.
+SAME_SEED_SPREAD_M = 0.02
+HOST_TIMING = re.compile(r"^(puma|two_link|camera) loop missed ")
 
 
 def _robot_state(seq: int, t_ns: int, joints: int) -> bytes:
@@ -41,31 +54,40 @@ def _frame(seq: int, t_ns: int, width: int = 640, height: int = 480) -> bytes:
         + bytes(width * height)
 
 
-class _Attacker(threading.Thread):
-    """Joins the run's hub with a zenoh session of its own (loopback, no scouting) and, 1 s after the launcher's
-    start command, sends every forgery once; the genuine commands it saw are replayed as they were."""
+def _session_config(hub: str, mode: str = "peer", user: str = "", password: str = "") -> zenoh.Config:
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(mode))
+    config.insert_json5("connect/endpoints", json.dumps([hub]))
+    config.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]' if mode == "peer" else "[]")
+    config.insert_json5("scouting/multicast/enabled", "false")
+    if user:
+        config.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
+    return config
 
-    def __init__(self) -> None:
+
+class _Attacker(threading.Thread):
+    """Joins the run's hub with a zenoh session of its own (loopback, no scouting; ``credentials`` gives it a
+    client's user name and password, else it is an unauthenticated peer) and, 1 s after the launcher's start
+    command, sends every forgery once; the genuine commands it saw are replayed as they were. Without anything
+    seen (a secured bus gives it nothing) it waits the pre-roll out from the moment it joined."""
+
+    def __init__(self, credentials=None) -> None:
         super().__init__(daemon=True)
         self.hub = ""
-        self.ready = threading.Event()
+        self.credentials = credentials  # (user, password) or a callable of the run folder giving them
         self.seen: list[bytes] = []
         self.sent = threading.Event()
 
-    def attach(self, _bus, hub: str) -> None:
+    def attach(self, bus, hub: str) -> None:
         self.hub = hub
-        self.ready.set()
         self.start()
 
     def run(self) -> None:
-        config = zenoh.Config()
-        config.insert_json5("mode", '"peer"')
-        config.insert_json5("connect/endpoints", json.dumps([self.hub]))
-        config.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
-        config.insert_json5("scouting/multicast/enabled", "false")
+        user, password = self.credentials() if callable(self.credentials) else (self.credentials or ("", ""))
+        config = _session_config(self.hub, "client" if user else "peer", user, password)
         with zenoh.open(config) as session:
             session.declare_subscriber("rtp/launcher/control", lambda s: self.seen.append(s.payload.to_bytes()))
-            deadline = time.monotonic() + 90
+            deadline = time.monotonic() + 12
             while not any(b'"start"' in p for p in self.seen) and time.monotonic() < deadline:
                 time.sleep(0.01)
             time.sleep(4.5)  # the robots' pre-roll and 1 s of the measured run
@@ -84,18 +106,38 @@ class _Attacker(threading.Thread):
         self.sent.set()
 
 
-def _config():
+def _config(security: str):
     cfg = load_config("exp1_set4")
-    return dataclasses.replace(cfg, experiment=dataclasses.replace(cfg.experiment, duration_s=6.0))
+    return dataclasses.replace(cfg, experiment=dataclasses.replace(cfg.experiment, duration_s=6.0),
+                               bus=dataclasses.replace(cfg.bus, security=security))
 
 
-def test_forged_commands_poses_frames_and_stray_keys_are_refused_and_the_run_is_a_clean_one(tmp_path):
-    clean_path, attacked_path = tmp_path / "clean.mcap", tmp_path / "attacked.mcap"
-    run_realtime(_config(), seed=1, recording=clean_path, status=False)
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory):
+    """A run of the same seed on the open bus, nothing forged."""
+    path = tmp_path_factory.mktemp("clean") / "clean.mcap"
+    run_realtime(_config("off"), seed=1, recording=path, status=False)
+    return analyse(read_recording(path, skip=(FRAME_TOPIC,))).summary()
+
+
+def _same_run(attacked, clean: dict) -> None:
+    summary = attacked.summary()
+    for run in (summary, clean):  # a loaded host may miss loop periods (degraded): nothing else may be wrong
+        assert run["verdict"] in ("ok", "degraded"), run["reasons"]
+        assert all(HOST_TIMING.search(reason) for reason in run["reasons"]), run["reasons"]
+    assert summary["frames"]["received"] == clean["frames"]["received"] == 181  # 6 s at 30 Hz, + 1
+    for axis in "xyz":  # two real-time runs of one seed differ by the host's timing alone: SAME_SEED_SPREAD_M
+        assert abs(summary["rms_m"][axis] - clean["rms_m"][axis]) < SAME_SEED_SPREAD_M, (
+            axis, summary["rms_m"], clean["rms_m"])
+
+
+def test_forged_commands_poses_frames_and_stray_keys_are_refused_and_the_run_is_a_clean_one(tmp_path, clean):
+    attacked_path = tmp_path / "attacked.mcap"
     attacker = _Attacker()
-    run_realtime(_config(), seed=1, recording=attacked_path, status=False, on_bus=attacker.attach)
+    run_realtime(_config("off"), seed=1, recording=attacked_path, status=False, on_bus=attacker.attach)
     assert attacker.sent.wait(10), "the attack was never sent"
     rec = read_recording(attacked_path, skip=(FRAME_TOPIC,))
+    assert rec.run["security"] == "off"
     refused = rec.run["refused"]
     forged = len(FORGED_COMMANDS) + REPLAYS
     for process in ("puma", "two_link", "camera", "workstation"):
@@ -106,9 +148,51 @@ def test_forged_commands_poses_frames_and_stray_keys_are_refused_and_the_run_is_
     assert "rtp/intruder/x" not in rec.topics
     attacked = analyse(rec)
     assert "refused, never used" in report_text(attacked)
-    clean = analyse(read_recording(clean_path, skip=(FRAME_TOPIC,))).summary()
-    summary = attacked.summary()
-    assert summary["verdict"] == clean["verdict"] == "ok", (summary["reasons"], clean["reasons"])
-    assert summary["frames"]["received"] == clean["frames"]["received"] == 181  # 6 s at 30 Hz, + 1
-    for axis in "xyz":  # the same run: two real-time runs of one seed differ only by the host's timing
-        assert abs(summary["rms_m"][axis] - clean["rms_m"][axis]) < 0.001, (axis, summary["rms_m"], clean["rms_m"])
+    _same_run(attacked, clean)
+
+
+def test_a_secured_run_admits_only_its_roles_and_each_only_to_its_own_keys(tmp_path, clean):
+    """Three outsiders at once: no credentials (an open peer), a made-up password, and the PUMA's own user and
+    password read from the run's folder (a compromised device). Only the last joins; none of its forgeries
+    outside rtp/puma/** gets past the router. What it may put, a PUMA pose an hour ahead, the camera refuses
+    by its time window."""
+    attacked_path = tmp_path / "secured.mcap"
+    folder = attacked_path.with_suffix("") / "security"
+
+    def credentials(role: str) -> tuple[str, str]:  # from the role's zenoh file, as SECURITY.md describes it
+        text = (folder / f"{role}.json5").read_text()
+        auth = json.loads("\n".join(line for line in text.splitlines() if not line.startswith("//")))
+        return auth["transport"]["auth"]["usrpwd"]["user"], auth["transport"]["auth"]["usrpwd"]["password"]
+
+    outsider, insider = _Attacker(), _Attacker(lambda: credentials("puma"))
+    refused_at_handshake: list[str] = []
+    watched: list[bytes] = []  # a monitor with the launcher's role: it may watch the whole run
+    monitor = []
+
+    def attach(bus, hub: str) -> None:
+        try:
+            zenoh.open(_session_config(hub, "client", "puma", "guessed")).close()
+        except zenoh.ZError as exc:
+            refused_at_handshake.append(str(exc))
+        monitor.append(zenoh.open(_session_config(hub, "client", *credentials("launcher"))))
+        monitor[0].declare_subscriber("rtp/observer/estimate", lambda s: watched.append(s.payload.to_bytes()))
+        outsider.attach(bus, hub)
+        insider.attach(bus, hub)
+
+    try:
+        run_realtime(_config("run"), seed=1, recording=attacked_path, status=False, on_bus=attach)
+    finally:
+        for session in monitor:
+            session.close()
+    assert len(watched) >= 181, len(watched)  # every estimate of the run reached the monitor
+    assert outsider.sent.wait(10) and insider.sent.wait(10), "the attack was never sent"
+    assert len(refused_at_handshake) == 1, "a made-up password joined the secured bus"
+    # its subscriber sees its own puts (zenoh delivers those locally), and nothing of the launcher's
+    assert not any(b'"mac"' in p for p in outsider.seen), "an unauthenticated peer received the launcher's commands"
+    assert any(b'"mac"' in p for p in insider.seen)  # the PUMA's role may hear the launcher's commands
+    rec = read_recording(attacked_path, skip=(FRAME_TOPIC,))
+    assert rec.run["security"] == "run"
+    refused = rec.run["refused"]
+    # no forged command reached a process, no frame nor stray key got past the router: nothing to refuse
+    assert refused == {"off_clock": {"camera poses": 1}}, refused
+    _same_run(analyse(rec), clean)

@@ -153,9 +153,12 @@ def test_devices_outside_the_launcher_and_footage_as_the_camera(tmp_path: Path, 
         procs.append(run)
         line = run.wait_line(f"rtp run: bus hub {hub}", 60)
         resolved = line.split("run config ")[1].strip()  # the run's config, as the launcher wrote it
-        common = ["--config", resolved, "--connect", hub]
-        procs.append(Proc(["hw_emulators.devices.puma", *common, "--serial", ends["a"]], tmp_path / "puma.log"))
-        procs.append(Proc(["hw_emulators.devices.two_link", *common], tmp_path / "two_link.log"))
+        run_dir = Path(resolved).parent
+        common = ["--config", resolved, "--connect", hub, "--control-key", str(run_dir / "control.key")]
+        procs.append(Proc(["hw_emulators.devices.puma", *common, "--serial", ends["a"],
+                           "--zenoh-config", str(run_dir / "security" / "puma.json5")], tmp_path / "puma.log"))
+        procs.append(Proc(["hw_emulators.devices.two_link", *common,
+                           "--zenoh-config", str(run_dir / "security" / "two_link.json5")], tmp_path / "two_link.log"))
         code = run.wait(240)
         for p in procs[1:]:
             assert p.wait(30) == 0, p.lines[-5:]  # the launcher's stop command ended them
