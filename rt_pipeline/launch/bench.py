@@ -89,6 +89,17 @@ def _stamp_sink(sink: list, head: int):
     return on_sample
 
 
+def _stamp_ages_us(stamped: list[tuple[int, bytes]]) -> list[float]:
+    """Arrival less the 8-byte little-endian send stamp, in us, of what a ``_stamp_sink`` took."""
+    return [(t - int.from_bytes(stamp, "little")) / 1e3 for t, stamp in stamped]
+
+
+def _undeclare(subscribers: list) -> None:
+    for s in subscribers:
+        with contextlib.suppress(Exception):  # already gone with its session is fine
+            s.undeclare()
+
+
 class _ZenohSide:
     """Receivers for the side publisher: ours (FIFO + reader thread) and bare (callback) per payload kind."""
 
@@ -121,12 +132,10 @@ class _ZenohSide:
             sink.append((now - self._peek(sample.payload.to_bytes())[2]) / 1e3)
 
     def bare_us(self, kind: str) -> list[float]:
-        return [(t - int.from_bytes(stamp, "little")) / 1e3 for t, stamp in self.bare[kind]]
+        return _stamp_ages_us(self.bare[kind])
 
     def close(self) -> None:
-        for s in self._subs:
-            with contextlib.suppress(Exception):
-                s.undeclare()
+        _undeclare(self._subs)
 
 
 SIDE_PUBLISHER = "rt_pipeline.launch.bench"
@@ -213,12 +222,10 @@ class _SecuredSide:
         return [self.hub, str(self.files["bench_pub"])]
 
     def bare_us(self, kind: str) -> list[float]:
-        return [(t - int.from_bytes(stamp, "little")) / 1e3 for t, stamp in self.bare[kind]]
+        return _stamp_ages_us(self.bare[kind])
 
     def close(self) -> None:
-        for s in self._subs:
-            with contextlib.suppress(Exception):
-                s.undeclare()
+        _undeclare(self._subs)
         self.bus.close()
         self.router.terminate()
         _finish(self.router, 5.0)
@@ -326,9 +333,7 @@ class _Probes:
         return out
 
     def close(self) -> None:
-        for s in self._subs:
-            with contextlib.suppress(Exception):
-                s.undeclare()
+        _undeclare(self._subs)
 
 
 # -- the run ------------------------------------------------------------------------------------------------

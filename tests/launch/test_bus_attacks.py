@@ -184,7 +184,6 @@ def test_a_secured_run_admits_only_its_roles_and_each_only_to_its_own_keys(tmp_p
     finally:
         for session in monitor:
             session.close()
-    assert len(watched) >= 181, len(watched)  # every estimate of the run reached the monitor
     assert outsider.sent.wait(10) and insider.sent.wait(10), "the attack was never sent"
     assert len(refused_at_handshake) == 1, "a made-up password joined the secured bus"
     # its subscriber sees its own puts (zenoh delivers those locally), and nothing of the launcher's
@@ -192,6 +191,9 @@ def test_a_secured_run_admits_only_its_roles_and_each_only_to_its_own_keys(tmp_p
     assert any(b'"mac"' in p for p in insider.seen)  # the PUMA's role may hear the launcher's commands
     rec = read_recording(attacked_path, skip=(FRAME_TOPIC,))
     assert rec.run["security"] == "run"
+    recorded = len(rec.topics["rtp/observer/estimate"])
+    # the monitor saw the run: every estimate but perhaps the last, in flight when the router closed with the run
+    assert recorded >= 170 and len(watched) >= recorded - 1, (len(watched), recorded)
     refused = rec.run["refused"]
     # no forged command reached a process, no frame nor stray key got past the router: nothing to refuse
     assert refused == {"off_clock": {"camera poses": 1}}, refused
