@@ -8,6 +8,8 @@
     rtp reproduce [--estimators lmi,thesis] [--mode lockstep|realtime] [--seeds N] [--sets A,B]
     rtp compare [--estimators thesis,lmi,scheduled,riccati,ekf] [--seeds N] [--sets A,B] [--kc KC]
     rtp bench [CONFIG] | rtp soak [CONFIG] | rtp doctor [CONFIG] [--seconds S] | rtp list
+    rtp run CONFIG --listen tcp/ADDRESS:PORT --remote puma,two_link   # host a run whose robots are elsewhere
+    rtp node ROLE [CONFIG] --connect tcp/ADDRESS:PORT --zenoh-config ROLE.json5 [--serial URL] [--out DIR]
 
 Estimator names are those of ``observer.estimator`` (``rt_pipeline.experiment.estimators``). Every error the
 user can cause (``rt_pipeline.errors.UserError``: a bad config, command line or file, an infeasible design) ends
@@ -159,7 +161,7 @@ def _build_estimator(cfg: ExperimentConfig):
         raise UserError(f"{cfg.experiment.id}: estimator {cfg.observer.estimator}: {exc}") from None
 
 
-def _names(text: str, allowed: Sequence[str], option: str, what: str) -> tuple[str, ...]:
+def _names_of(text: str, allowed: Sequence[str], option: str, what: str) -> tuple[str, ...]:
     """The comma-separated names of ``text`` (blanks around them and empty entries dropped), each one of
     ``allowed``, each once; ``UserError`` naming ``option`` for an unknown name or for no name at all."""
     names = tuple(dict.fromkeys(n.strip() for n in text.split(",") if n.strip()))
@@ -174,7 +176,7 @@ def _names(text: str, allowed: Sequence[str], option: str, what: str) -> tuple[s
 def _sets(text: str | None) -> list[str]:
     """The sets named by ``--sets`` (None: all of them)."""
     known = list_experiments()
-    return known if text is None else list(_names(text, known, "--sets", "set"))
+    return known if text is None else list(_names_of(text, known, "--sets", "set"))
 
 
 # -- files the user names ----------------------------------------------------------------------------------
@@ -540,6 +542,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     from rt_pipeline.experiment.tracking import check_tracker  # lazy (module docstring)
 
     cfg = _with_estimator(_with_duration(load_config(args.config), args.duration), args.estimator)
+    if args.listen or args.remote:
+        if args.mode != "realtime":
+            raise UserError("--listen and --remote are for a real-time run (--mode realtime)")
+        from rt_pipeline.launch.realtime import with_remote_devices  # lazy (module docstring)
+
+        cfg = with_remote_devices(cfg, args.listen, args.remote)
     if (reason := check_tracker(cfg)) is not None:
         raise UserError(f"{cfg.source}: {reason}")
     estimator = _build_estimator(cfg)  # its design is start-up, before the run's clock
@@ -571,6 +579,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     twin = cfg if args.compare_lockstep and args.mode == "realtime" else None
     return _finish_report(rec_path, out_dir, args.json, args.accept_degraded, {"wall_time_s": elapsed}, prediction,
                           twin)
+
+
+def cmd_node(args: argparse.Namespace) -> int:
+    from rt_pipeline.launch.node import run_node  # lazy (module docstring): zenoh
+
+    try:
+        return run_node(args.role, tuple(args.connect), Path(args.out), args.config, args.seed, args.zenoh_config,
+                        args.serial, args.control_key, args.timeout)
+    except LaunchError as exc:
+        print(f"rtp node: {exc}", file=sys.stderr)
+        return EXIT_FAILED
 
 
 def _check_camera_source(cfg) -> None:
@@ -728,7 +747,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from rt_pipeline.study.reproduce import reproduce  # lazy (module docstring)
 
     out = Path(args.out)
-    estimators = _names(args.estimators, ESTIMATORS, "--estimators", "estimator")
+    estimators = _names_of(args.estimators, ESTIMATORS, "--estimators", "estimator")
     text = reproduce(_sets(args.sets), args.seeds, estimators, out, args.mode, args.duration,
                      progress=not args.quiet, keep_recordings=args.keep_recordings)
     return _print_summary(text, out / "summary.md")
@@ -738,7 +757,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from rt_pipeline.study.compare import compare  # lazy (module docstring)
 
     out = Path(args.out)
-    estimators = _names(args.estimators, ESTIMATORS, "--estimators", "estimator")
+    estimators = _names_of(args.estimators, ESTIMATORS, "--estimators", "estimator")
     text = compare(_sets(args.sets), args.seeds, estimators, out, args.duration, progress=not args.quiet, kc=args.kc)
     return _print_summary(text, out / "estimators.md")
 
@@ -814,7 +833,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compare-lockstep", action="store_true",
                    help="after a real-time run, run the same config and seed in lockstep and print the sent-velocity "
                         "error and RMS per axis side by side (real-time fidelity)")
+    p.add_argument("--listen", metavar="ENDPOINT", type=_endpoint, default=None,
+                   help="the bus hub on this host's address, for devices on other hosts, e.g. tcp/192.0.2.1:7447 "
+                        "(default: bus.hub, loopback)")
+    p.add_argument("--remote", metavar="DEVICES", type=_device_names, default=(),
+                   help="devices that run on other hosts (rtp node) and join through --listen, e.g. puma,two_link; "
+                        "the run waits for them (needs a secured bus.security)")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("node", help="one emulated device on this host, joining a run hosted elsewhere "
+                       "(rtp run --listen ... --remote ...)")
+    p.add_argument("role", choices=("puma", "two_link", "camera"), help="the device to run here")
+    p.add_argument("config", nargs="?", default=None,
+                   help="a config of its own (default: the run's, as its launcher puts it on the bus)")
+    p.add_argument("--connect", metavar="ENDPOINT", type=_endpoint, action="append", required=True,
+                   help="the run's hub, e.g. tcp/192.0.2.1:7447")
+    p.add_argument("--zenoh-config", metavar="FILE", type=_existing_file, default=None,
+                   help="the role's file of the run's secured bus: RUN_DIR/security/ROLE.json5 copied from the run's "
+                        "host, or a folder's (docs/SECURITY.md)")
+    p.add_argument("--serial", metavar="URL", default=None, help="the PUMA's end of the velocity link (puma only)")
+    p.add_argument("--control-key", metavar="FILE", type=_existing_file, default=None,
+                   help="the run's control key (RUN_DIR/control.key; default: none, the device takes commands from "
+                        "the run's launcher, which alone may put them on a secured bus)")
+    p.add_argument("--seed", type=_seed, default=0, help="with CONFIG: the run's seed (default 0)")
+    p.add_argument("--out", metavar="DIR", type=_out_dir, default="out/node",
+                   help="where the run's config is written (default: out/node)")
+    p.add_argument("--timeout", type=_duration, default=60.0,
+                   help="seconds to wait for the run's config (default 60)")
+    p.set_defaults(func=cmd_node)
 
     p = sub.add_parser("bench", help="latency of every stage of the real-time pipeline, beside bare baselines")
     p.add_argument("config", nargs="?", default=None, help=config_help)
@@ -953,6 +999,29 @@ def _integer(text: str, lo: int, hi: int) -> int:
     if not lo <= value <= hi:
         raise argparse.ArgumentTypeError(f"must be an integer from {lo} to {hi}, got {text!r}")
     return value
+
+
+def _endpoint(text: str) -> str:
+    """--listen, --connect: a zenoh TCP endpoint tcp/HOST:PORT."""
+    host, _, port = text.removeprefix("tcp/").rpartition(":")
+    if not text.startswith("tcp/") or not host or not port.isdigit() or int(port) > 65535:
+        raise argparse.ArgumentTypeError(f"expected a zenoh endpoint tcp/HOST:PORT, e.g. tcp/192.0.2.1:7447, "
+                                         f"got {text!r}")
+    return text
+
+
+def _device_names(text: str) -> tuple[str, ...]:
+    """--remote: comma-separated devices of the lab."""
+    try:
+        return _names_of(text, ("puma", "two_link", "camera"), "--remote", "device")
+    except UserError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _existing_file(text: str) -> str:
+    if not Path(text).is_file():
+        raise argparse.ArgumentTypeError(f"no file {text!r}")
+    return text
 
 
 def _seed(text: str) -> int:

@@ -43,6 +43,7 @@ from rt_pipeline.rt.periodic import (
     release_free_memory,
 )
 from rt_pipeline.rt.stats import LoopStats
+from rt_pipeline.rt.zenoh_config import open_error
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import ProcessState
 
@@ -97,7 +98,7 @@ def join_bus(args: argparse.Namespace, prog: str) -> DeviceSession:
     try:
         return DeviceSession(tuple(args.connect), zenoh_config_file=args.zenoh_config)
     except Exception as exc:  # zenoh.ZError or ConfigError: both say what was refused
-        print(f"{prog}: cannot join the bus at {', '.join(args.connect)}: {exc}", file=sys.stderr, flush=True)
+        print(f"{prog}: {open_error(tuple(args.connect), exc)}", file=sys.stderr, flush=True)
         raise SystemExit(2) from None
 
 

@@ -9,20 +9,20 @@ peer mesh would link peers directly, and the side that opened a link knows no us
 
 What each role may do (``ROLES``; every other put, subscription, query or liveliness message is denied):
 
-=============  =====================================  ===================================================
+=============  =====================================  ==============================================================
 role           puts                                   subscribes
-=============  =====================================  ===================================================
-puma           rtp/puma/** (state, velocity, health)  rtp/launcher/control
-two_link       rtp/two_link/**                        rtp/launcher/control
-camera         rtp/camera/**                          rtp/puma/truth, rtp/two_link/truth, rtp/launcher/control
-workstation    rtp/workstation/**, rtp/observer/**    rtp/camera/**, rtp/launcher/control
+=============  =====================================  ==============================================================
+puma           rtp/puma/** (state, velocity, health)  rtp/launcher/control, rtp/launcher/config
+two_link       rtp/two_link/**                        rtp/launcher/control, rtp/launcher/config
+camera         rtp/camera/**                          rtp/puma/truth, rtp/two_link/truth, rtp/launcher/control, config
+workstation    rtp/workstation/**, rtp/observer/**    rtp/camera/**, rtp/launcher/control, rtp/launcher/config
 launcher       rtp/launcher/**                        rtp/** (the recorder, health of everybody)
-=============  =====================================  ===================================================
+=============  =====================================  ==============================================================
 
 Every role's health (``rtp/<device>/health``) is under its own prefix. In the router's ACL a role R gets four
 rules: ``ingress put`` on its puts, ``ingress declare_subscriber`` on its subscriptions, ``egress put`` on its
-subscriptions (what the router delivers to it) and ``egress declare_subscriber`` on rtp/** (so that its
-publishers see their subscribers: ``Publisher.matching_status``; without it a publisher never matches).
+subscriptions (what the router delivers to it) and ``egress declare_subscriber`` on what any role subscribes
+to (so that its publishers see their subscribers: ``Publisher.matching_status``; without it a publisher never matches).
 ``default_permission`` is deny. A wrong user name or password fails the link at the handshake: a client's
 ``zenoh.open`` raises, a peer's opens but stays alone.
 
@@ -69,12 +69,12 @@ class Role:
     subscribes: tuple[str, ...]
 
 
-CONTROL = keys.LAUNCHER_CONTROL
+CONTROL, CONFIG = keys.LAUNCHER_CONTROL, keys.LAUNCHER_CONFIG
 ROLES: dict[str, Role] = {
-    "puma": Role(("rtp/puma/**",), (CONTROL,)),
-    "two_link": Role(("rtp/two_link/**",), (CONTROL,)),
-    "camera": Role(("rtp/camera/**",), ("rtp/puma/truth", "rtp/two_link/truth", CONTROL)),
-    "workstation": Role(("rtp/workstation/**", "rtp/observer/**"), ("rtp/camera/**", CONTROL)),
+    "puma": Role(("rtp/puma/**",), (CONTROL, CONFIG)),
+    "two_link": Role(("rtp/two_link/**",), (CONTROL, CONFIG)),
+    "camera": Role(("rtp/camera/**",), ("rtp/puma/truth", "rtp/two_link/truth", CONTROL, CONFIG)),
+    "workstation": Role(("rtp/workstation/**", "rtp/observer/**"), ("rtp/camera/**", CONTROL, CONFIG)),
     "launcher": Role(("rtp/launcher/**",), ("rtp/**",)),
 }
 ANNOUNCE_SUBSCRIBERS = "announce-subscribers"

@@ -24,8 +24,8 @@ from pathlib import Path
 from rich.console import Console
 from rich.live import Live
 
-from rt_pipeline.errors import LaunchError
-from rt_pipeline.experiment.config import ExperimentConfig
+from rt_pipeline.errors import LaunchError, UserError
+from rt_pipeline.experiment.config import ExperimentConfig, config_from_dict
 from rt_pipeline.faults.workstation import MODULE as FAULTY_WORKSTATION
 from rt_pipeline.io.bus import Bus, BusConfig, resolve_hub
 from rt_pipeline.io.files import write_private
@@ -230,6 +230,24 @@ def _spawn(name: str, args: list[str], run_dir: Path, control_key: bytes) -> _Pr
     return _Process(name, popen, log)
 
 
+def with_remote_devices(cfg: ExperimentConfig, listen: str | None, remote: tuple[str, ...]) -> ExperimentConfig:
+    """The config of a run that hosts devices on other machines (``rtp run --listen EP --remote puma,two_link``):
+    the hub on ``listen``, each remote device "external" and waited for. They join with ``rtp node``; a remote
+    device needs the router of a secured bus (a peer bus would link processes directly, on addresses of each
+    host's own loopback)."""
+    for name in remote:
+        if name not in DEVICE_ORDER:
+            raise UserError(f"--remote {name!r}: not a device of the lab (allowed: {', '.join(DEVICE_ORDER)})")
+    if remote and cfg.bus.security == "off":
+        raise UserError(f"--remote needs a secured bus, the router every host joins; {cfg.source}: bus.security "
+                        "is 'off' (set 'run' or a folder, docs/SECURITY.md)")
+    bus = dataclasses.replace(cfg.bus, hub=listen) if listen else cfg.bus
+    devices = dataclasses.replace(cfg.devices, **{name: "external" for name in remote},
+                                  wait_for=tuple(dict.fromkeys((*cfg.devices.wait_for, *remote))))
+    out = dataclasses.replace(cfg, bus=bus, devices=devices)
+    return config_from_dict(out.to_dict(), cfg.source)  # validated as a file would be (the hub's form, ...)
+
+
 def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = None,
                  status: bool = True, ready_timeout_s: float = 60.0, lead_s: float = 0.5,
                  on_bus=None) -> dict:
@@ -279,6 +297,8 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
     everything = bus.subscribe_fifo(keys.ALL, 1 << 16)
     health = bus.subscribe_fifo(keys.ALL_HEALTH, 4096)
     control = bus.publisher(keys.LAUNCHER_CONTROL)
+    announce = bus.publisher(keys.LAUNCHER_CONFIG)  # for devices on other hosts (rtp node), until the start
+    announcement = json.dumps({"config": cfg.to_dict(), "seed": seed})
     signer = CommandSigner(control_key)
     stop_recording = threading.Event()
 
@@ -359,7 +379,11 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
                 print(f"rtp run: {fault['message']}; the run goes on without it", file=sys.stderr, flush=True)
 
         deadline = time.monotonic() + ready_timeout_s
+        next_announce = 0.0
         while True:
+            if time.monotonic() >= next_announce:
+                announce.put(announcement)
+                next_announce = time.monotonic() + 0.5
             poll_health()
             check_processes(allow_continue=False)
             ready = {n for n, h in states.items() if h.state != ProcessState.STARTING}

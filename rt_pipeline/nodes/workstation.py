@@ -42,6 +42,7 @@ from rt_pipeline.rt.handshake import CONTROL_KEY, ControlChannel, control_key, w
 from rt_pipeline.rt.host import end_with_launcher
 from rt_pipeline.rt.periodic import HealthReporter, freeze_heap, release_free_memory
 from rt_pipeline.rt.stats import LoopStats
+from rt_pipeline.rt.zenoh_config import open_error
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import CameraVelocity, Estimate, ProcessState, WorkstationStatus
 from rt_pipeline.wire.velocity_frame import FRAME_SIZE, wire_time_ns
@@ -364,8 +365,7 @@ def main(argv: Sequence[str] | None = None, wrap_inputs: InputWrapper | None = N
     try:
         bus = Bus(BusConfig(connect=tuple(args.connect), zenoh_config_file=args.zenoh_config))
     except Exception as exc:  # zenoh.ZError (a wrong password, no router) or ConfigError: one line, status 2
-        print(f"{MODULE}: error: cannot join the bus at {', '.join(args.connect)}: {exc}", file=sys.stderr,
-              flush=True)
+        print(f"{MODULE}: error: {open_error(tuple(args.connect), exc)}", file=sys.stderr, flush=True)
         return 2
     try:
         return run(cfg, bus, args.serial, wrap_inputs, args.control_key)

@@ -22,6 +22,18 @@ from rt_pipeline.errors import ConfigError
 DICTIONARY_KEY = "transport/auth/usrpwd/dictionary_file"
 
 
+def zenoh_error_text(exc: BaseException) -> str:
+    """zenoh's message of ``exc`` without the Rust source location it ends with."""
+    return re.sub(r"\s+at /\S+\.rs:\d+\.?", "", str(exc)).strip()
+
+
+def open_error(connect: tuple[str, ...], exc: BaseException) -> str:
+    """One line for a session zenoh would not open: where, zenoh's reason, and what that usually means."""
+    text = zenoh_error_text(exc)
+    hint = " (a wrong user name or password, or no router listening there)" if "Unable to connect" in text else ""
+    return f"cannot join the bus at {', '.join(connect)}: {text}{hint}"
+
+
 def load_zenoh_file(path: str | Path) -> zenoh.Config:
     """A zenoh config file, its dictionary path resolved; problems raised as one-line ``ConfigError``s naming
     the file (and key)."""
@@ -31,8 +43,7 @@ def load_zenoh_file(path: str | Path) -> zenoh.Config:
     try:
         config = zenoh.Config.from_file(str(path))
     except Exception as exc:  # zenoh.ZError; the message names the line and what is wrong
-        message = re.sub(r" at /\S+\.rs:\d+\.?", "", str(exc)).strip()
-        raise ConfigError(path, "", f"not a valid zenoh config: {message}") from None
+        raise ConfigError(path, "", f"not a valid zenoh config: {zenoh_error_text(exc)}") from None
     dictionary = json.loads(config.get_json(DICTIONARY_KEY))
     if dictionary is not None:
         resolved = (path.parent / dictionary).resolve()

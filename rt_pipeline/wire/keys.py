@@ -25,6 +25,8 @@ ESTIMATE = key("observer", "estimate")
 WORKSTATION_VELOCITY = key("workstation", "velocity")
 WORKSTATION_STATUS = key("workstation", "status")
 LAUNCHER_CONTROL = key("launcher", "control")
+#: the run's resolved config and seed, JSON, put by the launcher while it waits for its processes (``rtp node``)
+LAUNCHER_CONFIG = key("launcher", "config")
 
 
 def health(device: str) -> str:

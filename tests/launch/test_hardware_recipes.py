@@ -12,14 +12,10 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-import threading
-import time
 from pathlib import Path
 
 import pytest
-from child_process import end_by_pid
+from child_process import Proc
 
 from rt_pipeline.cli import main
 from rt_pipeline.io.bus import free_tcp_port
@@ -37,43 +33,6 @@ pytestmark = pytest.mark.realtime
 def write_config(path: Path, body: str) -> Path:
     path.write_text(f'base = "{BASE}"\n\n{body}\n', encoding="utf-8")
     return path
-
-
-class Proc:
-    """A child process whose stderr lines are collected by a thread; ended by its PID."""
-
-    def __init__(self, args: list[str], log: Path) -> None:
-        self.lines: list[str] = []
-        self.log = log
-        self.popen = subprocess.Popen([sys.executable, "-m", *args], cwd=ROOT, stdout=subprocess.PIPE,
-                                      stderr=subprocess.STDOUT, text=True)
-        self._thread = threading.Thread(target=self._read, daemon=True)
-        self._thread.start()
-
-    def _read(self) -> None:
-        with self.log.open("w") as fh:
-            for line in self.popen.stdout:
-                self.lines.append(line.rstrip("\n"))
-                fh.write(line)
-
-    def wait_line(self, text: str, timeout_s: float) -> str:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            for line in self.lines:
-                if text in line:
-                    return line
-            if self.popen.poll() is not None:
-                break
-            time.sleep(0.05)
-        raise AssertionError(f"no line with {text!r}: {self.lines[-20:]}")
-
-    def wait(self, timeout_s: float) -> int:
-        code = self.popen.wait(timeout=timeout_s)
-        self._thread.join(timeout=5)
-        return code
-
-    def end(self) -> None:
-        end_by_pid(self.popen)
 
 
 def cable(tmp_path: Path) -> tuple[Proc, dict]:
