@@ -161,8 +161,12 @@ def run_realtime(component: DeviceComponent, session, fifo_priority: int | None 
         latency.close()
         reporter.refresh()
         reporter.close(ProcessState.STOPPING)
+    outbox = getattr(session, "outbox", None)  # a DeviceSession's: what the loop handed on goes out first
+    unsent = outbox.close() if outbox is not None else 0
     time.sleep(0.05)  # let the last messages leave
-    print(device_stats_line(component, loop.stats, control_refused=control.refused), file=sys.stderr, flush=True)
+    print(device_stats_line(component, loop.stats, control_refused=control.refused,
+                            outbox_dropped=(outbox.dropped + unsent) if outbox is not None else 0),
+          file=sys.stderr, flush=True)
     return 0
 
 
@@ -245,15 +249,17 @@ def _loop_step(component: DeviceComponent, loop: PeriodicLoop, reporter: HealthR
 STATS_PREFIX = '{"device_stats"'
 
 
-def device_stats_line(component: DeviceComponent, stats: LoopStats, control_refused: int = 0) -> str:
+def device_stats_line(component: DeviceComponent, stats: LoopStats, control_refused: int = 0,
+                      outbox_dropped: int = 0) -> str:
     """One JSON line: the loop's wake-up lateness and compute time (percentiles, us), ticks, missed (as in its
     health: ``missed_count``), the loop's skipped periods, the commands refused (not signed with the run's
-    control key), and whatever the component adds (``stats()``: e.g. the camera's render times). Read by
-    ``rtp bench`` and the launcher."""
+    control key), the payloads of BLOCK streams the network did not take (``outbox_dropped``: dropped from a
+    full outbox or left unsent at the end, ``transport.Outbox``), and whatever the component adds (``stats()``:
+    e.g. the camera's render times). Read by ``rtp bench`` and the launcher."""
     out = {"name": component.name, "period_us": component.period_ns / 1e3, "ticks": stats.ticks,
            "missed": missed_count(component, stats)(), "missed_periods": stats.missed, "overruns": stats.overruns,
            "lateness_us": stats.lateness_us.percentiles(), "compute_us": stats.compute_us.percentiles(),
-           "control_refused": control_refused}
+           "control_refused": control_refused, "outbox_dropped": outbox_dropped}
     extra = getattr(component, "stats", None)
     if callable(extra):
         out.update(extra())

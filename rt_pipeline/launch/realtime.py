@@ -110,10 +110,13 @@ class _FaultWatch:
     (``slow``: episodes per process) and, if it stays so for ``SLOW_FACTOR`` timeouts (``FIRST_TICK_SLOW_FACTOR``
     in its loop's first tick), reported as a fault of kind "slow". One that exits before the end with a non-zero
     status or a signal has died. ``check()`` returns the new faults, each with the launcher's clock at detection;
-    every message says what to do about it."""
+    every message says what to do about it. A device outside the run's process tree (``remote``: on another host,
+    or started by hand) is watched by its health alone: silent for a timeout once running, it is lost (a cut
+    link to its host, or a stalled host)."""
 
-    def __init__(self, processes: list, hang_timeout_s: float) -> None:
+    def __init__(self, processes: list, hang_timeout_s: float, remote: tuple[str, ...] = ()) -> None:
         self.processes = processes
+        self.remote = remote
         self.hang_timeout_s = hang_timeout_s
         self.timeout_ns = round(hang_timeout_s * 1e9)
         self.last_ns: dict[str, int] = {}
@@ -128,9 +131,9 @@ class _FaultWatch:
 
     def watch_all(self) -> None:
         now = time.monotonic_ns()
-        for p in self.processes:
-            self.running.add(p.name)
-            self.last_ns[p.name] = max(self.last_ns.get(p.name, now), now)
+        for name in (*(p.name for p in self.processes), *self.remote):
+            self.running.add(name)
+            self.last_ns[name] = max(self.last_ns.get(name, now), now)
 
     def heard(self, name: str, state: ProcessState, ticks: int | None = None) -> None:
         """A health message of ``name``; ``ticks``, its loop's tick count, is judged while it is RUNNING."""
@@ -160,6 +163,12 @@ class _FaultWatch:
                     self._check_slow(p, now)
                 if fault is not None:
                     out.append(fault)
+        for name in self.remote:
+            silent_ns = now - self.last_ns.get(name, now)
+            if name in self.running and name not in self.finished | self.faulted and silent_ns > self.timeout_ns:
+                out.append(self._fault(name, "lost", now, f"no health from {name}, which runs outside this launcher, "
+                                       f"for {silent_ns / 1e9:.2f} s: the link to its host is cut or its host "
+                                       "stalled; what was received before is in the recording"))
         return out
 
     def _died_message(self, p, code: int) -> str:
@@ -357,7 +366,7 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
         processes.append(_spawn("workstation", ws_args, run_dir, control_key))
         names = {p.name for p in processes} | set(cfg.devices.wait_for)
 
-        watch = _FaultWatch(processes, cfg.realtime.hang_timeout_s)
+        watch = _FaultWatch(processes, cfg.realtime.hang_timeout_s, remote=cfg.devices.wait_for)
 
         def poll_health() -> None:
             while (sample := health.try_recv()) is not None:

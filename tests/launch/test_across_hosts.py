@@ -6,7 +6,9 @@ tcp/192.0.2.1:PORT --remote puma,two_link``); the robots' host (namespace B, 192
 velocity cable is the run's pty pair (a file both namespaces see, as a serial cable joins two PCs).
 
 Checked: the run ends as a one-host run of the same config and seed does (verdict, RMS within 2 cm per axis),
-and a node with a made-up password is refused at once (one line, exit 2)."""
+and a node with a made-up password is refused at once (one line, exit 2). A cut of the link between the hosts
+(A's interface down for 1 s, then up) is found within the stale limits: the robots hold their arms, the run
+ends failed with a line that names the lost devices, and everything received before the cut is recorded."""
 
 from __future__ import annotations
 
@@ -14,11 +16,14 @@ import json
 import os
 import shutil
 import subprocess
+import time
 import uuid
 from pathlib import Path
 
 import pytest
 from child_process import Proc
+
+from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
 
 pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
@@ -47,7 +52,8 @@ def _namespaces_unavailable() -> str:
 
 @pytest.fixture
 def two_hosts():
-    """(namespace A, namespace B), joined by a veth pair, A at 192.0.2.1/24 and B at 192.0.2.2/24; removed after."""
+    """(namespace A, namespace B, A's interface), joined by a veth pair, A at 192.0.2.1/24 and B at 192.0.2.2/24;
+    removed after."""
     if reason := _namespaces_unavailable():
         pytest.skip(reason)
     tag = uuid.uuid4().hex[:6]
@@ -63,7 +69,7 @@ def two_hosts():
             _ip("-n", ns, "addr", "add", f"{address}/24", "dev", dev)
             _ip("-n", ns, "link", "set", dev, "up")
             _ip("-n", ns, "link", "set", "lo", "up")
-        yield a, b
+        yield a, b, f"rtpa{tag}"
     finally:
         for ns in made:  # the veth pair goes with its namespaces
             subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=10)
@@ -81,32 +87,39 @@ def _judged(code: int, report: dict) -> None:
         assert code == 0 and report["verdict"] == "ok", (code, report["reasons"])
 
 
-def test_robots_on_another_host_give_the_one_host_result(tmp_path: Path, two_hosts) -> None:
-    a, b = two_hosts
+def _start_two_hosts(tmp_path: Path, a: str, b: str, procs: list[Proc]) -> tuple[Proc, list[Proc], Path]:
+    """The run on A waiting for its robots, a node with a made-up password refused on B, then both robots'
+    nodes on B; (the run, the nodes, the run's folder)."""
     in_a, in_b = ("ip", "netns", "exec", a), ("ip", "netns", "exec", b)
+    hub = f"tcp/{HOST_A}:{PORT}"
+    out = tmp_path / "two_hosts"
+    run = Proc(_run_args(out, "--listen", hub, "--remote", "puma,two_link"), tmp_path / "run.log", in_a)
+    procs.append(run)
+    line = run.wait_line(f"rtp run: bus hub {hub}; bus secured (role files in ", 60)
+    security = Path(line.split("role files in ")[1].split(")")[0])
+    run_dir = security.parent
+    bad = tmp_path / "guessed.json5"
+    bad.write_text(json.dumps({"mode": "client", "transport": {"auth": {"usrpwd": {
+        "user": "puma", "password": "guessed"}}}}))
+    refused = Proc(["rt_pipeline", "node", "puma", "--connect", hub, "--zenoh-config", str(bad), "--serial",
+                    str(run_dir / "serial_puma"), "--out", str(tmp_path / "refused")], tmp_path / "bad.log", in_b)
+    procs.append(refused)
+    assert refused.wait(30) == 2, refused.lines
+    assert any("cannot join the bus at" in ln and "password" in ln for ln in refused.lines), refused.lines
+    nodes = [Proc(["rt_pipeline", "node", role, "--connect", hub, "--zenoh-config", str(security / f"{role}.json5"),
+                   "--out", str(tmp_path / "node"), *extra], tmp_path / f"{role}.log", in_b)
+             for role, extra in (("puma", ["--serial", str(run_dir / "serial_puma")]), ("two_link", []))]
+    procs.extend(nodes)
+    return run, nodes, out
+
+
+def test_robots_on_another_host_give_the_one_host_result(tmp_path: Path, two_hosts) -> None:
+    a, b, _ = two_hosts
     procs: list[Proc] = []
     try:
-        hub = f"tcp/{HOST_A}:{PORT}"
-        out = tmp_path / "two_hosts"
-        run = Proc(_run_args(out, "--listen", hub, "--remote", "puma,two_link"), tmp_path / "run.log", in_a)
-        procs.append(run)
-        line = run.wait_line(f"rtp run: bus hub {hub}; bus secured (role files in ", 60)
-        security = Path(line.split("role files in ")[1].split(")")[0])
-        run_dir = security.parent
-        bad = tmp_path / "guessed.json5"
-        bad.write_text(json.dumps({"mode": "client", "transport": {"auth": {"usrpwd": {
-            "user": "puma", "password": "guessed"}}}}))
-        refused = Proc(["rt_pipeline", "node", "puma", "--connect", hub, "--zenoh-config", str(bad), "--serial",
-                        str(run_dir / "serial_puma"), "--out", str(tmp_path / "refused")], tmp_path / "bad.log", in_b)
-        procs.append(refused)
-        assert refused.wait(30) == 2, refused.lines
-        assert any("cannot join the bus at" in ln for ln in refused.lines), refused.lines
-        for role, extra in (("puma", ["--serial", str(run_dir / "serial_puma")]), ("two_link", [])):
-            procs.append(Proc(["rt_pipeline", "node", role, "--connect", hub, "--zenoh-config",
-                               str(security / f"{role}.json5"), "--out", str(tmp_path / "node"), *extra],
-                              tmp_path / f"{role}.log", in_b))
+        run, nodes, out = _start_two_hosts(tmp_path, a, b, procs)
         code = run.wait(240)
-        for node in procs[2:]:
+        for node in nodes:
             assert node.wait(30) == 0, node.lines[-5:]  # the launcher's stop ended them
     finally:
         for p in procs:
@@ -124,3 +137,33 @@ def test_robots_on_another_host_give_the_one_host_result(tmp_path: Path, two_hos
     _judged(single_code, expected)
     for axis in "xyz":
         assert abs(report["rms_m"][axis] - expected["rms_m"][axis]) < 0.02, (axis, report["rms_m"], expected["rms_m"])
+
+
+def test_a_cut_link_between_the_hosts_ends_the_run_with_what_happened(tmp_path: Path, two_hosts) -> None:
+    a, b, interface = two_hosts
+    procs: list[Proc] = []
+    try:
+        run, nodes, out = _start_two_hosts(tmp_path, a, b, procs)
+        for role, node in zip(("puma", "two_link"), nodes, strict=True):
+            node.wait_line(f"rtp node {role}: run exp2_set1", 60)
+        time.sleep(7.0)  # the start handshake, the robots' 3 s pre-roll and a few seconds of the run
+        cut_ns = time.monotonic_ns()  # the namespaces share the machine's CLOCK_MONOTONIC
+        _ip("-n", a, "link", "set", interface, "down")
+        time.sleep(1.0)
+        _ip("-n", a, "link", "set", interface, "up")
+        code = run.wait(120)
+        held = [n.wait_line("controlled stop, holding", 30) for n in nodes]  # each robot brought its arm to rest
+        for node in nodes:
+            node.wait(60)
+    finally:
+        for p in procs:
+            p.end()
+    assert code == 1, run.lines[-10:]
+    lost = [ln for ln in run.lines if ln.startswith("rtp run: no health from ")]
+    assert lost and "the link to its host is cut" in lost[0], run.lines[-10:]
+    assert held
+    rec = read_recording(out / "exp2_set1_realtime_seed0.mcap", skip=(FRAME_TOPIC,))
+    assert rec.run["ended"] is True and rec.run["faults"][0]["kind"] == "lost"
+    for key in ("rtp/puma/state", "rtp/two_link/state"):  # everything sent before the cut reached the recording
+        last = max(s["sample_time_ns"] for s in rec.topics[key])
+        assert last > cut_ns - 200_000_000, (key, (cut_ns - last) / 1e6)
