@@ -95,7 +95,7 @@ def test_a_bad_option_value_is_one_line(capsys, tmp_path, argv, word):
 
 
 def test_names_are_trimmed_and_taken_once():
-    assert cli._names(" lmi, thesis,,lmi ", cli.ESTIMATORS, "--estimators", "estimator") == ("lmi", "thesis")
+    assert cli._names_of(" lmi, thesis,,lmi ", cli.ESTIMATORS, "--estimators", "estimator") == ("lmi", "thesis")
     with pytest.raises(UserError, match="--sets"):
         cli._sets(" ,")
     assert cli._sets(None) == cli.list_experiments()

@@ -222,13 +222,15 @@ class CameraDevice:
         self.pose_wait_s = 0.0  # real time: how long a due frame waits for its last pose (lockstep: never)
         self.render_us = Histogram()  # poses in to frame published (render, sensor model, encode, put)
         self.epoch_ns = 0  # the sender's clock at the experiment's t = 0 (set by the runtime)
+        self.clock_offset_ns = 0  # the run's clock less this host's (set by the runtime on another host)
 
     # -- inputs -----------------------------------------------------------------------------------
     def _drain(self, now_ns: int | None = None) -> None:
         """Take in the poses that have arrived; one stamped more than ``window_ns`` from ``now_ns`` (the
-        camera's clock, default CLOCK_MONOTONIC) is counted in ``off_clock`` and dropped: a pose from the
-        future would hold every later one out of the history, one from the distant past is of no frame."""
-        now_ns = time.monotonic_ns() if now_ns is None else now_ns
+        camera's clock on the run's time base, default CLOCK_MONOTONIC + ``clock_offset_ns``) is counted in
+        ``off_clock`` and dropped: a pose from the future would hold every later one out of the history, one from
+        the distant past is of no frame."""
+        now_ns = time.monotonic_ns() + self.clock_offset_ns if now_ns is None else now_ns
         for sub, history in ((self.camera_truth, self._camera), (self.target_truth, self._target)):
             while (sample := sub.try_recv()) is not None:
                 try:
@@ -370,7 +372,7 @@ def main(argv: list[str] | None = None) -> int:
         return run_realtime(device, session, fifo_priority(args, config, "camera_fifo_priority"),
                             trim_memory_every_s=1.0,  # RSS = what is in use
                             host=HostOptions.from_config(config, robot=False),
-                            control_key_file=args.control_key)
+                            control_key_file=args.control_key, clock_offset_ns=args.clock_offset_ns)
     finally:
         session.close()
 

@@ -76,6 +76,9 @@ def device_arguments(prog: str, serial: bool = False) -> argparse.ArgumentParser
     parser.add_argument("--control-key", default=None, metavar="FILE", help="the run's control key (RUN_DIR/"
                         "control.key): only commands signed with it are taken (default: the key the launcher "
                         "hands its processes; none for a device started by hand, which then takes any command)")
+    parser.add_argument("--clock-offset-ns", type=int, default=0, metavar="N", help="the run's clock less this "
+                        "host's CLOCK_MONOTONIC, in ns (rtp node measures it; default 0: the run's host or one "
+                        "sharing its clock)")
     parser.add_argument("--zenoh-config", default=None, metavar="FILE", help="a zenoh config file to join the "
                         "bus with: in a secured run (bus.security) the device's role file, RUN_DIR/security/"
                         "<device>.json5 (default: the open bus)")
@@ -113,14 +116,16 @@ def read_config(path: str) -> dict:
 def run_realtime(component: DeviceComponent, session, fifo_priority: int | None = None,
                  extra_step: Callable[[int], None] | None = None, peer_stale_s: float = 0.5,
                  trim_memory_every_s: float = 0.0, host: HostOptions | None = None,
-                 control_key_file: str | None = None) -> int:
+                 control_key_file: str | None = None, clock_offset_ns: int = 0) -> int:
     """Steps 2 and 3 of the module docstring; returns the process's exit status.
 
     The launcher sends a heartbeat at 10 Hz; a component with ``begin_controlled_stop(t_s)`` (the robots) that
     hears nothing for ``peer_stale_s`` brings its arm to a controlled stop and reports ``HELD`` in its health.
     ``host``: the real-time set-up of the process for its loop (``HostOptions``; none by default).
     ``control_key_file``: the run's control key (``rt_pipeline.rt.handshake``; default: the launcher's, from the
-    environment): commands not signed with it are counted (``control_refused``) and ignored."""
+    environment): commands not signed with it are counted (``control_refused``) and ignored.
+    ``clock_offset_ns``: the run's clock less this host's: the loop runs on this host's clock from the start
+    command's t0 less the offset, and the messages carry the run's time base (epoch t0 + experiment time)."""
     clock = RealClock()
     health = session.publisher(keys.health(component.name))
     control = ControlChannel(session.subscribe_fifo(CONTROL_KEY, 64), control_key(control_key_file))
@@ -132,7 +137,10 @@ def run_realtime(component: DeviceComponent, session, fifo_priority: int | None 
     t0_ns = wait_for_start(health, control, lambda: stop["flag"], clock.now_ns)
     if t0_ns is None:
         return 0
-    component.epoch_ns = t0_ns  # messages carry CLOCK_MONOTONIC: epoch + experiment time
+    component.epoch_ns = t0_ns  # messages carry the run's CLOCK_MONOTONIC: epoch + experiment time
+    if hasattr(component, "clock_offset_ns"):
+        component.clock_offset_ns = clock_offset_ns
+    t0_ns -= clock_offset_ns  # t = 0 on this host's clock, which the loop sleeps on
     loop = PeriodicLoop(LoopOptions(period_ns=component.period_ns), clock, start_ns=t0_ns + component.start_time_ns)
     reporter = HealthReporter(health, control, loop.stats, missed=missed_count(component, loop.stats)).start()
 

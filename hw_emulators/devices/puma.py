@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         return run_realtime(device, session, fifo_priority(args, config),
                             peer_stale_s=float(config.get("realtime", {}).get("peer_stale_s", 0.5)),
                             host=HostOptions.from_config(config, robot=True),
-                            control_key_file=args.control_key)
+                            control_key_file=args.control_key, clock_offset_ns=args.clock_offset_ns)
     finally:
         sender.stop()
         session.close()

@@ -12,10 +12,10 @@ What each role may do (``ROLES``; every other put, subscription, query or liveli
 =============  =====================================  ==============================================================
 role           puts                                   subscribes
 =============  =====================================  ==============================================================
-puma           rtp/puma/** (state, velocity, health)  rtp/launcher/control, rtp/launcher/config
-two_link       rtp/two_link/**                        rtp/launcher/control, rtp/launcher/config
-camera         rtp/camera/**                          rtp/puma/truth, rtp/two_link/truth, rtp/launcher/control, config
-workstation    rtp/workstation/**, rtp/observer/**    rtp/camera/**, rtp/launcher/control, rtp/launcher/config
+puma           rtp/puma/** (state, velocity, health)  rtp/launcher/{control, config, clock}
+two_link       rtp/two_link/**                        rtp/launcher/{control, config, clock}
+camera         rtp/camera/**                          rtp/puma/truth, rtp/two_link/truth, rtp/launcher/{same}
+workstation    rtp/workstation/**, rtp/observer/**    rtp/camera/**, rtp/launcher/{control, config, clock}
 launcher       rtp/launcher/**                        rtp/** (the recorder, health of everybody)
 =============  =====================================  ==============================================================
 
@@ -69,12 +69,12 @@ class Role:
     subscribes: tuple[str, ...]
 
 
-CONTROL, CONFIG = keys.LAUNCHER_CONTROL, keys.LAUNCHER_CONFIG
+CONTROL, CONFIG, CLOCK = keys.LAUNCHER_CONTROL, keys.LAUNCHER_CONFIG, keys.LAUNCHER_CLOCK
 ROLES: dict[str, Role] = {
-    "puma": Role(("rtp/puma/**",), (CONTROL, CONFIG)),
-    "two_link": Role(("rtp/two_link/**",), (CONTROL, CONFIG)),
-    "camera": Role(("rtp/camera/**",), ("rtp/puma/truth", "rtp/two_link/truth", CONTROL, CONFIG)),
-    "workstation": Role(("rtp/workstation/**", "rtp/observer/**"), ("rtp/camera/**", CONTROL, CONFIG)),
+    "puma": Role(("rtp/puma/**",), (CONTROL, CONFIG, CLOCK)),
+    "two_link": Role(("rtp/two_link/**",), (CONTROL, CONFIG, CLOCK)),
+    "camera": Role(("rtp/camera/**",), ("rtp/puma/truth", "rtp/two_link/truth", CONTROL, CONFIG, CLOCK)),
+    "workstation": Role(("rtp/workstation/**", "rtp/observer/**"), ("rtp/camera/**", CONTROL, CONFIG, CLOCK)),
     "launcher": Role(("rtp/launcher/**",), ("rtp/**",)),
 }
 ANNOUNCE_SUBSCRIBERS = "announce-subscribers"

@@ -239,6 +239,28 @@ def _spawn(name: str, args: list[str], run_dir: Path, control_key: bytes) -> _Pr
     return _Process(name, popen, log)
 
 
+class _ClockEcho:
+    """The launcher's half of a remote host's clock estimate (``rt_pipeline.launch.node.estimate_clock_offset``):
+    each ping on ``rtp/<device>/clock_ping`` is echoed at once on ``rtp/launcher/clock``, the ping's bytes
+    followed by this host's CLOCK_MONOTONIC (8 bytes, little-endian) read as it arrived; each device's estimate
+    (``rtp/<device>/clock``, JSON) is kept for the run's facts (``clocks``)."""
+
+    def __init__(self, bus: Bus) -> None:
+        pong = bus.publisher(keys.LAUNCHER_CLOCK)
+        self.estimates: dict[str, dict] = {}
+
+        def echo(sample) -> None:  # the echo is the measurement: done in zenoh's thread, nothing else is
+            now = time.monotonic_ns()
+            pong.put(sample.payload.to_bytes() + now.to_bytes(8, "little"))
+
+        def estimate(sample) -> None:
+            with contextlib.suppress(ValueError):
+                self.estimates[str(sample.key_expr).split("/")[1]] = json.loads(sample.payload.to_bytes())
+
+        self._subs = [bus.session.declare_subscriber(keys.ALL_CLOCK_PINGS, echo),
+                      bus.session.declare_subscriber(keys.ALL_CLOCKS, estimate)]
+
+
 def with_remote_devices(cfg: ExperimentConfig, listen: str | None, remote: tuple[str, ...]) -> ExperimentConfig:
     """The config of a run that hosts devices on other machines (``rtp run --listen EP --remote puma,two_link``):
     the hub on ``listen``, each remote device "external" and waited for. They join with ``rtp node``; a remote
@@ -308,6 +330,7 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
     control = bus.publisher(keys.LAUNCHER_CONTROL)
     announce = bus.publisher(keys.LAUNCHER_CONFIG)  # for devices on other hosts (rtp node), until the start
     announcement = json.dumps({"config": cfg.to_dict(), "seed": seed})
+    clocks = _ClockEcho(bus)
     signer = CommandSigner(control_key)
     stop_recording = threading.Event()
 
@@ -472,7 +495,7 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
                      cpu_latency_request_us=cfg.realtime.cpu_latency_us if latency.active else None,
                      cpu=cpu.report(), t0_ns=locals().get("t0", 0), loops=loops, counters=counters,
                      failure=str(failure) if failure else "", faults=faults,
-                     refused=_refused(process_stats, refused_keys), ended=True)
+                     refused=_refused(process_stats, refused_keys), clocks=dict(clocks.estimates), ended=True)
         failure = _finish_recording(recorder, facts, run_dir, failure)
         bus.close()
         latency.close()

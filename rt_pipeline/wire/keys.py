@@ -27,6 +27,11 @@ WORKSTATION_STATUS = key("workstation", "status")
 LAUNCHER_CONTROL = key("launcher", "control")
 #: the run's resolved config and seed, JSON, put by the launcher while it waits for its processes (``rtp node``)
 LAUNCHER_CONFIG = key("launcher", "config")
+#: clock pings of a device on another host (``rtp/<device>/clock_ping``), the launcher's echoes with its own clock
+#: (``rtp/launcher/clock``), and each device's estimate of the offset (``rtp/<device>/clock``)
+ALL_CLOCK_PINGS = f"{PREFIX}/*/clock_ping"
+LAUNCHER_CLOCK = key("launcher", "clock")
+ALL_CLOCKS = f"{PREFIX}/*/clock"
 
 
 def health(device: str) -> str:

@@ -4,7 +4,8 @@ Pure data, shared by the workstation's bus (``rt_pipeline.io.bus``) and the emul
 of a link agree without importing each other. Names are zenoh's enum member names.
 
 Velocities and state go at real-time priorities with BLOCK congestion control (nothing dropped silently);
-frames at DATA priority with DROP (a late frame is worth nothing); health and status in the background. DROP
+frames at DATA priority with DROP (a late frame is worth nothing); health and status in the background; clock
+pings at INTERACTIVE_LOW with DROP. DROP
 traffic does not share a priority with BLOCK traffic: in zenoh, BLOCK traffic at one priority can stall DROP
 traffic at the same priority.
 """
@@ -32,6 +33,10 @@ STREAMS: dict[str, StreamQos] = {
     "health": StreamQos("DATA_LOW", "DROP", False),
     "status": StreamQos("DATA_LOW", "DROP", False),
     "control": StreamQos("INTERACTIVE_HIGH", "BLOCK", True),
+    # a host's clock pings and their echoes: a lost one is a lost sample, a wait would skew it (and would hold
+    # zenoh's thread, where the launcher echoes)
+    "clock_ping": StreamQos("INTERACTIVE_LOW", "DROP", False),
+    "clock": StreamQos("INTERACTIVE_LOW", "DROP", False),
 }
 
 

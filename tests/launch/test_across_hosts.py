@@ -3,12 +3,15 @@ addresses of 192.0.2.0/24 (reserved for documentation: nothing leaves the machin
 A, 192.0.2.1) runs the launcher, the zenoh router, the camera and the workstation (``rtp run --listen
 tcp/192.0.2.1:PORT --remote puma,two_link``); the robots' host (namespace B, 192.0.2.2) runs each robot with
 ``rtp node``, joined through the router with its role's file, as docs/SECURITY.md and docs/HARDWARE.md say. The
-velocity cable is the run's pty pair (a file both namespaces see, as a serial cable joins two PCs).
+velocity cable is the run's pty pair (a file both namespaces see, as a serial cable joins two PCs). The robots'
+host has a clock of its own: a time namespace sets its CLOCK_MONOTONIC 1000 s ahead of the run's host's, and
+each node measures that offset before its device starts.
 
 Checked: the run ends as a one-host run of the same config and seed does (verdict, RMS within 2 cm per axis),
-and a node with a made-up password is refused at once (one line, exit 2). A cut of the link between the hosts
-(A's interface down for 1 s, then up) is found within the stale limits: the robots hold their arms, the run
-ends failed with a line that names the lost devices, and everything received before the cut is recorded."""
+each node's clock offset is the time namespace's within 100 us, and a node with a made-up password is refused
+at once (one line, exit 2). A cut of the link between the hosts (A's interface down for 1 s, then up) is found
+within the stale limits: the robots hold their arms, the run ends failed with a line that names the lost
+devices, and everything received before the cut is recorded."""
 
 from __future__ import annotations
 
@@ -29,6 +32,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 HOST_A, HOST_B = "192.0.2.1", "192.0.2.2"
 PORT = 7447
+CLOCK_OFFSET_S = 1000  # the robots' host's clock ahead of the run's host's
 LOAD_REASONS = ("missed", "arrived late", "slow")  # what a loaded shared host may cost a run
 
 
@@ -106,8 +110,10 @@ def _start_two_hosts(tmp_path: Path, a: str, b: str, procs: list[Proc]) -> tuple
     procs.append(refused)
     assert refused.wait(30) == 2, refused.lines
     assert any("cannot join the bus at" in ln and "password" in ln for ln in refused.lines), refused.lines
+    # the robots' host keeps its own CLOCK_MONOTONIC, CLOCK_OFFSET_S ahead of the run's (a time namespace)
+    own_clock = (*in_b, "unshare", "--time", f"--monotonic={CLOCK_OFFSET_S}", "--fork")
     nodes = [Proc(["rt_pipeline", "node", role, "--connect", hub, "--zenoh-config", str(security / f"{role}.json5"),
-                   "--out", str(tmp_path / "node"), *extra], tmp_path / f"{role}.log", in_b)
+                   "--out", str(tmp_path / "node"), *extra], tmp_path / f"{role}.log", own_clock)
              for role, extra in (("puma", ["--serial", str(run_dir / "serial_puma")]), ("two_link", []))]
     procs.extend(nodes)
     return run, nodes, out
@@ -127,6 +133,11 @@ def test_robots_on_another_host_give_the_one_host_result(tmp_path: Path, two_hos
     report = json.loads((out / "report.json").read_text())
     _judged(code, report)
     assert report["frames"]["tracked"] >= 260  # 9 s at 30 Hz
+    clocks = read_recording(out / "exp2_set1_realtime_seed0.mcap", skip=(FRAME_TOPIC,)).run["clocks"]
+    for role in ("puma", "two_link"):  # each node found its host's offset, and said so with its uncertainty
+        estimate = clocks[role]
+        assert abs(estimate["offset_ns"] + CLOCK_OFFSET_S * 10**9) < 100_000, estimate
+        assert 0 < estimate["uncertainty_ns"] < 5_000_000 and estimate["pings"] >= 60, estimate
     one_host = tmp_path / "one_host"
     single = Proc(_run_args(one_host), tmp_path / "one_host.log")
     try:
