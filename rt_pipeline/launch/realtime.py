@@ -444,9 +444,12 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
                 raise LaunchError(message)
             poll_health()
             if held := sorted(n for n, h in states.items() if h.state == ProcessState.HELD):
-                message = (f"{', '.join(held)} held {'its arm' if len(held) == 1 else 'their arms'} at rest: the "
-                           f"launcher's heartbeat was silent for over realtime.peer_stale_s "
-                           f"({cfg.realtime.peer_stale_s:g} s); the run is not the one asked for")
+                why = "the launcher stalled, or the link to a device's host was cut" \
+                    if set(held) & set(cfg.devices.wait_for) else "the launcher stalled"
+                message = (f"{', '.join(held)} held {'its arm' if len(held) == 1 else 'their arms'} at rest: no "
+                           f"heartbeat of the launcher reached {'it' if len(held) == 1 else 'them'} for over "
+                           f"realtime.peer_stale_s ({cfg.realtime.peer_stale_s:g} s; {why}); the run is not the one "
+                           "asked for")
                 faults.append({"process": held[0], "kind": "held", "detected_ns": time.monotonic_ns(),
                                "last_health_ns": 0, "message": message})
                 raise LaunchError(message)
