@@ -1,7 +1,8 @@
 """The ``rtp`` command: one subcommand per task, each a thin layer over the package (``rtp --help``).
 
     rtp run [CONFIG] [--mode realtime|lockstep] [--estimator NAME] [--duration S] [--seed N] [--out DIR]
-    rtp report LOG | rtp replay LOG [--estimator recorded|NAME] [--beta B] [--frames URL] | rtp frames LOG --out DIR
+    rtp report LOG [HOST_LOG ...] | rtp frames LOG --out DIR
+    rtp replay LOG [--estimator recorded|NAME] [--beta B] [--frames URL]
     rtp simulate [CONFIG] [--estimator NAME] [--a thesis|nominal] [--beta B] [--noise-px PX] [--ideal]
     rtp design CONFIG [--a thesis|nominal] [--beta B] [--uub]
     rtp calibrate CSV | --from-recording LOG [--points encoders|truth] [--write-csv OUT.csv]
@@ -475,18 +476,21 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 # -- rtp run, report, replay -----------------------------------------------------------------------------
 def _finish_report(rec_path: Path, out_dir: Path, json_path: str | None, accept_degraded: bool,
-                   extra: dict | None = None, prediction=None, lockstep_twin: ExperimentConfig | None = None) -> int:
-    """Analyse the recording, print the report and its verdict, write the figure (and the JSON); the exit
-    status is the verdict's (``study.verdict.EXIT_STATUS``; degraded is 0 with ``accept_degraded``).
-    ``lockstep_twin``: also run this config in lockstep with the run's seed and print the real-time fidelity
-    (``study.fidelity``), in the JSON as ``fidelity``."""
+                   extra: dict | None = None, prediction=None, lockstep_twin: ExperimentConfig | None = None,
+                   host_logs: Sequence[Path] = ()) -> int:
+    """Analyse the recording (merged with ``host_logs``, the other hosts' own logs), print the report and its
+    verdict, write the figure (and the JSON); the exit status is the verdict's (``study.verdict.EXIT_STATUS``;
+    degraded is 0 with ``accept_degraded``). ``lockstep_twin``: also run this config in lockstep with the run's
+    seed and print the real-time fidelity (``study.fidelity``), in the JSON as ``fidelity``."""
     # lazy (module docstring): the recording's reader and the figure
-    from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
+    from rt_pipeline.io.recorder import FRAME_TOPIC, merge_recordings, read_recording
     from rt_pipeline.study.analysis import analyse, report_text
     from rt_pipeline.study.figures import plot_recording
 
     try:
-        analysis = analyse(read_recording(rec_path, skip=(FRAME_TOPIC,)), prediction)  # the report needs no pixels
+        rec = merge_recordings(read_recording(rec_path, skip=(FRAME_TOPIC,)),  # the report needs no pixels
+                               *(read_recording(p, skip=(FRAME_TOPIC,)) for p in host_logs))
+        analysis = analyse(rec, prediction)
     except (OSError, ValueError, KeyError) as exc:
         raise UserError(f"{rec_path}: cannot analyse the recording: {exc}") from None
     print(report_text(analysis))
@@ -605,7 +609,8 @@ def _check_camera_source(cfg) -> None:
 
 def cmd_report(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path(args.log).parent
-    return _finish_report(Path(args.log), out, args.json, args.accept_degraded)
+    return _finish_report(Path(args.log), out, args.json, args.accept_degraded,
+                          host_logs=[Path(p) for p in args.host_logs])
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -892,6 +897,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("report", help="the report of a recorded run")
     p.add_argument("log", help="an MCAP recording of `rtp run`")
+    p.add_argument("host_logs", nargs="*", metavar="HOST_LOG",
+                   help="the logs `rtp node` wrote on the run's other hosts (their devices' 1 kHz state), merged in")
     p.add_argument("--out", metavar="DIR", type=_out_dir, default=None,
                    help="where the figure goes (default: beside the log)")
     p.add_argument("--json", metavar="PATH", type=_out_file, help="write the report as JSON")

@@ -242,6 +242,10 @@ class DevicesConfig:
     wait_for: tuple[str, ...] = _f((), choices=("puma", "two_link", "camera"),
                                    doc="external devices that join the bus themselves: the launcher waits for each "
                                        "to report ready on rtp/<device>/health before it starts the run")
+    remote: tuple[str, ...] = _f((), choices=("puma", "two_link", "camera"),
+                                 doc="devices of wait_for on other hosts (rtp node), each recording its own streams "
+                                     "on its host: the run's recording takes of them only what crosses anyway "
+                                     "(velocities, truth, health), not their 1 kHz state (rtp run --remote sets it)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -809,6 +813,10 @@ def _check_bus(cfg: ExperimentConfig, fail: typing.Callable[[str, str], None]) -
         if getattr(cfg.devices, device) != "external":
             fail("devices.wait_for", f"{device!r} is not 'external' (devices.{device} = "
                                      f"{getattr(cfg.devices, device)!r}): the launcher starts it itself")
+    for device in cfg.devices.remote:
+        if device not in cfg.devices.wait_for:
+            fail("devices.remote", f"{device!r} is not in devices.wait_for: a remote device joins from its host and "
+                                   "the launcher waits for it")
 
 
 _FILE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")

@@ -576,6 +576,20 @@ def _cut_reason(exc: Exception, messages: int) -> str:
     return f"cut short after {messages} messages: {_first_line(exc, 80)}"
 
 
+def merge_recordings(run: Recording, *hosts: Recording) -> Recording:
+    """One run's recordings as one: ``run``, the run's host's (its config, facts and every topic it has), with
+    each topic that only a host's own log holds (a remote device's 1 kHz state, ``rtp node``) taken from there.
+    A topic both hold is the run's, so nothing is counted twice."""
+    topics, log_times = dict(run.topics), dict(run.log_times)
+    for host in hosts:
+        for topic, messages in host.topics.items():
+            if topic not in topics:
+                topics[topic], log_times[topic] = messages, host.log_times.get(topic, [])
+    truncated = "; ".join(r.truncated for r in (run, *hosts) if r.truncated)
+    return dataclasses.replace(run, topics=topics, log_times=log_times,
+                               complete=all(r.complete for r in (run, *hosts)), truncated=truncated)
+
+
 def read_recording(path: str | Path, skip: Collection[str] = ()) -> Recording:
     """Every message of an MCAP file written by ``Recorder``, also of one cut short by a crash (``truncated`` then
     says so, and the messages are those of the chunks before the cut). The topics in ``skip`` are counted, not

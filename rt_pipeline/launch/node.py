@@ -13,20 +13,24 @@ launcher starts the run, and the launcher's stop ends it; the node returns the c
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from rt_pipeline.errors import LaunchError, UserError
 from rt_pipeline.experiment.config import DevicesConfig, load_config
-from rt_pipeline.io.bus import Bus, BusConfig
+from rt_pipeline.io.bus import Bus, BusConfig, free_tcp_port
+from rt_pipeline.io.files import write_private
+from rt_pipeline.io.recorder import RecorderProcess
 from rt_pipeline.launch.devices import DEVICE_ORDER
-from rt_pipeline.rt.zenoh_config import open_error
+from rt_pipeline.rt.zenoh_config import load_zenoh_file, open_error
 from rt_pipeline.wire import keys
 
 #: how long a node waits for the launcher's config, by default
@@ -134,10 +138,66 @@ def device_command(role: str, config_file: Path, connect: tuple[str, ...], seed:
     return cmd
 
 
+class LocalLog:
+    """This host's share of the run: a zenoh router on its loopback, linked to the run's router as ``role`` with
+    the role's file, that the device joins as a client (with the same user and password, checked here against a
+    dictionary of that one login); and a recording of every stream of the device, taken at this router. zenoh
+    forwards to the run's host only what is subscribed there (``rt_pipeline.launch.realtime.REMOTE_STREAMS``),
+    so the device's 1 kHz state stays on this host, in OUT/<id>_<role>.mcap; ``rtp report`` merges it."""
+
+    def __init__(self, role: str, role_file: str, connect: tuple[str, ...], out_dir: Path, config: dict,
+                 facts: dict, clock_offset_ns: int) -> None:
+        auth = load_zenoh_file(role_file)
+        user, password = (json.loads(auth.get_json(f"transport/auth/usrpwd/{k}")) for k in ("user", "password"))
+        dictionary = out_dir / f"{role}_local_login.txt"
+        write_private(dictionary, f"{user}:{password}\n")
+        self.endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+        settings = (("mode", '"router"'), ("listen/endpoints", json.dumps([self.endpoint])),
+                    ("connect/endpoints", json.dumps(list(connect))),
+                    ("transport/auth/usrpwd/dictionary_file", json.dumps(str(dictionary.resolve()))))
+        try:
+            self.bus = Bus(BusConfig(zenoh_config_file=role_file, extra=settings))
+        except Exception as exc:  # zenoh.ZError: the run's router refused or is gone
+            raise UserError(open_error(connect, exc)) from None
+        self.path = out_dir / f"{config['experiment']['id']}_{role}.mcap"
+        self.recorder = RecorderProcess(self.path, config, run=facts)
+        self._offset = clock_offset_ns
+        self._streams = self.bus.subscribe_fifo(f"{keys.PREFIX}/{role}/**", 1 << 16)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._record, name="local-log", daemon=True)
+        self._thread.start()
+
+    def _take(self) -> int:
+        taken = 0
+        while (sample := self._streams.try_recv()) is not None:  # log times on the run's time base
+            self.recorder.add(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic_ns() + self._offset)
+            taken += 1
+        return taken
+
+    def _record(self) -> None:
+        with contextlib.suppress(RuntimeError):  # the writer has gone: close() says why
+            while not self._stop.is_set():
+                if not self._take():
+                    self.recorder.flush()
+                    time.sleep(0.005)
+            self._take()
+
+    def close(self) -> str:
+        """End the recording (metadata included) and the router; "" or why the writer stopped."""
+        time.sleep(0.1)  # the device's last messages
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        failure = self.recorder.failure
+        self.recorder.close()
+        self.bus.close()
+        return failure
+
+
 def run_node(role: str, connect: tuple[str, ...], out_dir: Path, config: str | None = None, seed: int = 0,
              zenoh_config: str | None = None, serial: str | None = None, control_key: str | None = None,
              timeout_s: float = CONFIG_TIMEOUT_S) -> int:
-    """Fetch (or load) the run's config, run the device as a child until it ends; its exit status."""
+    """Fetch (or load) the run's config, run the device as a child until it ends; its exit status. With the
+    run's config and a role file, the device joins through this host's ``LocalLog``."""
     offset = None
     if config is not None:
         resolved, seed = load_config(config).to_dict(), seed
@@ -148,7 +208,15 @@ def run_node(role: str, connect: tuple[str, ...], out_dir: Path, config: str | N
     out_dir.mkdir(parents=True, exist_ok=True)
     config_file = out_dir / f"{role}_config.json"
     config_file.write_text(json.dumps(resolved))
-    cmd = device_command(role, config_file, connect, seed, zenoh_config, serial, control_key,
+    log = None
+    if offset is not None and zenoh_config:
+        facts = {"mode": "node", "role": role, "seed": seed, "hub": ", ".join(connect),
+                 "clock": dataclasses.asdict(offset)}
+        log = LocalLog(role, zenoh_config, connect, out_dir, resolved, facts, offset.offset_ns)
+        print(f"rtp node {role}: this host's log {log.path} (merge: rtp report RUN.mcap {log.path.name} ...)",
+              file=sys.stderr, flush=True)
+    joins = (log.endpoint,) if log is not None else connect
+    cmd = device_command(role, config_file, joins, seed, zenoh_config, serial, control_key,
                          offset.offset_ns if offset is not None else 0)
     print(f"rtp node {role}: run {resolved['experiment']['id']}, seed {seed}; config {config_file}",
           file=sys.stderr, flush=True)
@@ -158,7 +226,8 @@ def run_node(role: str, connect: tuple[str, ...], out_dir: Path, config: str | N
     try:
         while True:
             try:
-                return child.wait()
+                code = child.wait()
+                break
             except KeyboardInterrupt:
                 continue  # the child has it too, and stops within its loop's period
     finally:
@@ -166,3 +235,8 @@ def run_node(role: str, connect: tuple[str, ...], out_dir: Path, config: str | N
         if child.poll() is None:
             child.kill()
             child.wait()
+        failure = log.close() if log is not None else ""
+    if failure:
+        print(f"rtp node {role}: this host's log was cut short: {failure}", file=sys.stderr, flush=True)
+        return code or 1
+    return code

@@ -274,7 +274,8 @@ def with_remote_devices(cfg: ExperimentConfig, listen: str | None, remote: tuple
                         "is 'off' (set 'run' or a folder, docs/SECURITY.md)")
     bus = dataclasses.replace(cfg.bus, hub=listen) if listen else cfg.bus
     devices = dataclasses.replace(cfg.devices, **{name: "external" for name in remote},
-                                  wait_for=tuple(dict.fromkeys((*cfg.devices.wait_for, *remote))))
+                                  wait_for=tuple(dict.fromkeys((*cfg.devices.wait_for, *remote))),
+                                  remote=tuple(dict.fromkeys((*cfg.devices.remote, *remote))))
     out = dataclasses.replace(cfg, bus=bus, devices=devices)
     return config_from_dict(out.to_dict(), cfg.source)  # validated as a file would be (the hub's form, ...)
 
@@ -325,7 +326,7 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
              "serial": {"workstation": workstation_end, "puma": puma_end}, "ended": False}
     # the facts known at the start go in first: a file whose launcher was killed still says what run it holds
     recorder = RecorderProcess(recording, cfg.to_dict(), run=facts)
-    everything = bus.subscribe_fifo(keys.ALL, 1 << 16)
+    streams = [bus.subscribe_fifo(key, 1 << 16) for key in _recorded_keys(cfg)]
     health = bus.subscribe_fifo(keys.ALL_HEALTH, 4096)
     control = bus.publisher(keys.LAUNCHER_CONTROL)
     announce = bus.publisher(keys.LAUNCHER_CONFIG)  # for devices on other hosts (rtp node), until the start
@@ -344,17 +345,21 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
         elif len(refused_keys) < 64 or key in refused_keys:  # a flood of made-up keys is counted, not listed
             refused_keys[key] = refused_keys.get(key, 0) + 1
 
+    def drain() -> int:
+        taken = 0
+        for stream in streams:
+            while (sample := stream.try_recv()) is not None:
+                take(sample)
+                taken += 1
+        return taken
+
     def record() -> None:
         try:
             while not stop_recording.is_set():
-                sample = everything.try_recv()
-                if sample is None:
+                if not drain():
                     recorder.flush()  # to the writer process: a launcher killed now loses nothing it took
                     time.sleep(0.005)  # drain in batches: the log time is when the recorder took the message
-                    continue
-                take(sample)
-            while (sample := everything.try_recv()) is not None:
-                take(sample)
+            drain()
         except RuntimeError:  # the writer has gone: recorder.failure says why, and the run's loop ends the run
             return
 
@@ -545,6 +550,22 @@ def _finish_recording(recorder: RecorderProcess, facts: dict, run_dir: Path,
         if failure is None:
             failure = LaunchError(str(exc))
     return failure
+
+
+#: what the run's recording takes of a device on another host (``devices.remote``), which records its own
+#: streams: what crosses the network anyway (the camera needs the truth; the velocities and health), never
+#: its 1 kHz state, so that zenoh, which forwards only what someone subscribes to, leaves that on its host
+REMOTE_STREAMS = ("truth", "velocity", "true_velocity", "health", "clock", "clock_ping")
+
+
+def _recorded_keys(cfg: ExperimentConfig) -> list[str]:
+    """The keys the launcher subscribes to for the recording: everything (``rtp/**``: stray keys are seen and
+    counted), or, with remote devices, every other process's prefix and ``REMOTE_STREAMS`` of each remote one."""
+    if not cfg.devices.remote:
+        return [keys.ALL]
+    local = [d for d in DEVICE_ORDER if d not in cfg.devices.remote] + ["workstation", "observer", "launcher"]
+    return [f"{keys.PREFIX}/{name}/**" for name in local] + \
+        [keys.key(d, stream) for d in cfg.devices.remote for stream in REMOTE_STREAMS]
 
 
 def _run_prefixes(cfg: ExperimentConfig) -> tuple[str, ...]:

@@ -83,6 +83,9 @@ class RunAnalysis:
     prediction_note: str = ""
     truncated: str = ""
     refused: dict = field(default_factory=dict)
+    #: what the error is taken against: "state" (the lab's poses: encoders, nominal mount) or, when a remote
+    #: device's state stayed on its host and was not merged in, "truth" (the emulator's true poses)
+    truth_source: str = "state"
 
     @property
     def error(self) -> np.ndarray:
@@ -120,6 +123,7 @@ class RunAnalysis:
             "cpu": self.cpu, "latency_us": self.latency_us,
             "prediction": self.prediction.to_dict() if self.prediction else None,
             "truncated": self.truncated, "recording": self.recording, "refused": self.refused,
+            "truth_source": self.truth_source,
         }
 
 
@@ -138,7 +142,9 @@ def analyse(rec: Recording, prediction: ConvergencePrediction | None = None) -> 
     flags = np.array([e["flags"] for e in estimates], dtype=int)
     status = np.array([e["status"] for e in estimates], dtype=int)
     valid = (status >= 0) & (flags & Estimate.FLAG_NO_MEASUREMENT == 0) & np.isfinite(estimate[:, 2])
-    truth = relative_position(topics.get("rtp/puma/state", []), topics.get("rtp/two_link/state", []), t_ns)
+    truth_from = "state" if topics.get("rtp/puma/state") and topics.get("rtp/two_link/state") else "truth"
+    truth = relative_position(topics.get(f"rtp/puma/{truth_from}", []), topics.get(f"rtp/two_link/{truth_from}", []),
+                              t_ns)
     t_s = (t_ns - t_ns[0]) / 1e9 if n else t_ns
     pixel = np.array([e["pixel"] for e in estimates], dtype=float).reshape(n, 2)
     tracked = np.all(np.isfinite(pixel), axis=1)
@@ -191,7 +197,7 @@ def analyse(rec: Recording, prediction: ConvergencePrediction | None = None) -> 
         velocity_rms_mps=velocity_rms, frames=frames, velocity_messages=velocity_messages,
         degraded_frames=degraded, serial=serial, loops=loops, recording=str(rec.path), latency_us=latency_us,
         cpu=run.get("cpu", {}), flags=flags, verdict=judge(facts, config.verdict), prediction=prediction,
-        prediction_note=note, truncated=truncated, refused=refused,
+        prediction_note=note, truncated=truncated, refused=refused, truth_source=truth_from,
     )
 
 
@@ -299,6 +305,9 @@ def report_text(analysis: RunAnalysis) -> str:
         lines.append(analysis.prediction.text())
     elif analysis.prediction_note:
         lines.append(analysis.prediction_note)
+    if analysis.truth_source != "state":
+        lines.append("error against the emulator's true poses: the robots' 1 kHz state is in their hosts' logs "
+                     "(rtp node); for the lab's poses: rtp report RUN.mcap HOST_LOG ...")
     if s["refused"]:
         lines.append("refused, never used: " + "; ".join(
             f"{kind.replace('_', ' ')}: " + ", ".join(f"{who} {n}" for who, n in sorted(per.items()))

@@ -11,7 +11,8 @@ Checked: the run ends as a one-host run of the same config and seed does (verdic
 each node's clock offset is the time namespace's within 100 us, and a node with a made-up password is refused
 at once (one line, exit 2). A cut of the link between the hosts (A's interface down for 1 s, then up) is found
 within the stale limits: the robots hold their arms, the run ends failed with a line that names the lost
-devices, and everything received before the cut is recorded."""
+devices, and everything received before the cut is recorded, on each host. Each host records its own
+devices' 1 kHz state (``rtp node``'s log), which does not cross; ``rtp report`` merges the logs."""
 
 from __future__ import annotations
 
@@ -84,6 +85,14 @@ def _run_args(out: Path, *extra: str) -> list[str]:
             *extra]
 
 
+def _payload_rate(rec, prefixes: tuple[str, ...]) -> float:
+    """Payloads a second on the topics under ``prefixes``: the recorder splits a batch into its samples, all
+    with the batch's log time, so a payload is a distinct log time of a topic."""
+    payloads = sum(len(set(rec.log_times[t])) for t in rec.topics if t.startswith(prefixes))
+    every = [t for times in rec.log_times.values() for t in times]
+    return payloads / ((max(every) - min(every)) / 1e9)
+
+
 def _judged(code: int, report: dict) -> None:
     if code == 3:  # degraded only for what a loaded host costs
         assert all(any(word in r for word in LOAD_REASONS) for r in report["reasons"]), report["reasons"]
@@ -133,11 +142,28 @@ def test_robots_on_another_host_give_the_one_host_result(tmp_path: Path, two_hos
     report = json.loads((out / "report.json").read_text())
     _judged(code, report)
     assert report["frames"]["tracked"] >= 260  # 9 s at 30 Hz
-    clocks = read_recording(out / "exp2_set1_realtime_seed0.mcap", skip=(FRAME_TOPIC,)).run["clocks"]
+    assert report["truth_source"] == "truth"  # the robots' state stayed on their host: against the true poses
+    run_log = out / "exp2_set1_realtime_seed0.mcap"
+    rec = read_recording(run_log, skip=(FRAME_TOPIC,))
     for role in ("puma", "two_link"):  # each node found its host's offset, and said so with its uncertainty
-        estimate = clocks[role]
+        estimate = rec.run["clocks"][role]
         assert abs(estimate["offset_ns"] + CLOCK_OFFSET_S * 10**9) < 100_000, estimate
         assert 0 < estimate["uncertainty_ns"] < 5_000_000 and estimate["pings"] >= 60, estimate
+    # each host's own log: the robots' 1 kHz state is there, and did not cross to the run's host
+    host_logs = [tmp_path / "node" / f"exp2_set1_{role}.mcap" for role in ("puma", "two_link")]
+    for role, log in zip(("puma", "two_link"), host_logs, strict=True):
+        assert f"rtp/{role}/state" not in rec.topics
+        own = read_recording(log)
+        assert own.run["mode"] == "node" and own.complete
+        assert len(own.topics[f"rtp/{role}/state"]) > 9000  # 1 kHz over the 9 s run and its pre-roll
+    merged_json = tmp_path / "merged.json"
+    from rt_pipeline.cli import main  # the merge, as a user runs it on the run's host
+
+    assert main(["report", str(run_log), *map(str, host_logs), "--json", str(merged_json),
+                 "--out", str(tmp_path / "merged"), "--accept-degraded"]) == 0
+    merged = json.loads(merged_json.read_text())
+    assert merged["truth_source"] == "state"
+    crossing = _payload_rate(rec, ("rtp/puma/", "rtp/two_link/"))
     one_host = tmp_path / "one_host"
     single = Proc(_run_args(one_host), tmp_path / "one_host.log")
     try:
@@ -146,8 +172,14 @@ def test_robots_on_another_host_give_the_one_host_result(tmp_path: Path, two_hos
         single.end()
     expected = json.loads((one_host / "report.json").read_text())
     _judged(single_code, expected)
-    for axis in "xyz":
-        assert abs(report["rms_m"][axis] - expected["rms_m"][axis]) < 0.02, (axis, report["rms_m"], expected["rms_m"])
+    for result in (report, merged):
+        for axis in "xyz":
+            assert abs(result["rms_m"][axis] - expected["rms_m"][axis]) < 0.02, (axis, result["rms_m"],
+                                                                                expected["rms_m"])
+    one_host_rate = _payload_rate(read_recording(one_host / "exp2_set1_realtime_seed0.mcap", skip=(FRAME_TOPIC,)),
+                                  ("rtp/",))
+    print(f"payloads a second: from the robots' host {crossing:.0f}, on the one-host bus {one_host_rate:.0f}")
+    assert crossing < one_host_rate / 2, (crossing, one_host_rate)
 
 
 def test_a_cut_link_between_the_hosts_ends_the_run_with_what_happened(tmp_path: Path, two_hosts) -> None:
@@ -175,6 +207,8 @@ def test_a_cut_link_between_the_hosts_ends_the_run_with_what_happened(tmp_path: 
     assert held
     rec = read_recording(out / "exp2_set1_realtime_seed0.mcap", skip=(FRAME_TOPIC,))
     assert rec.run["ended"] is True and rec.run["faults"][0]["kind"] == "lost"
-    for key in ("rtp/puma/state", "rtp/two_link/state"):  # everything sent before the cut reached the recording
-        last = max(s["sample_time_ns"] for s in rec.topics[key])
-        assert last > cut_ns - 200_000_000, (key, (cut_ns - last) / 1e6)
+    for role in ("puma", "two_link"):  # what was sent before the cut is in the run's log and in the host's own
+        last = max(s["sample_time_ns"] for s in rec.topics[f"rtp/{role}/truth"])
+        assert last > cut_ns - 200_000_000, (role, (cut_ns - last) / 1e6)
+        own = read_recording(tmp_path / "node" / f"exp2_set1_{role}.mcap", skip=(FRAME_TOPIC,))
+        assert own.complete and max(s["sample_time_ns"] for s in own.topics[f"rtp/{role}/state"]) > cut_ns
