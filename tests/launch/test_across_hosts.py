@@ -34,6 +34,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 HOST_A, HOST_B = "192.0.2.1", "192.0.2.2"
 PORT = 7447
 CLOCK_OFFSET_S = 1000  # the robots' host's clock ahead of the run's host's
+DURATION_S = 6.0  # of the 9 s set: 3 s past its settle time, enough to compare the RMS
 LOAD_REASONS = ("missed", "arrived late", "slow")  # what a loaded shared host may cost a run
 
 
@@ -81,8 +82,8 @@ def two_hosts():
 
 
 def _run_args(out: Path, *extra: str) -> list[str]:
-    return ["rt_pipeline", "run", "exp2_set1", "--quiet", "--out", str(out), "--json", str(out / "report.json"),
-            *extra]
+    return ["rt_pipeline", "run", "exp2_set1", "--duration", str(DURATION_S), "--quiet", "--out", str(out),
+            "--json", str(out / "report.json"), *extra]
 
 
 def _payload_rate(rec, prefixes: tuple[str, ...]) -> float:
@@ -141,7 +142,7 @@ def test_robots_on_another_host_give_the_one_host_result(tmp_path: Path, two_hos
             p.end()
     report = json.loads((out / "report.json").read_text())
     _judged(code, report)
-    assert report["frames"]["tracked"] >= 260  # 9 s at 30 Hz
+    assert report["frames"]["tracked"] >= 170  # 6 s at 30 Hz
     assert report["truth_source"] == "truth"  # the robots' state stayed on their host: against the true poses
     run_log = out / "exp2_set1_realtime_seed0.mcap"
     rec = read_recording(run_log, skip=(FRAME_TOPIC,))
@@ -155,7 +156,7 @@ def test_robots_on_another_host_give_the_one_host_result(tmp_path: Path, two_hos
         assert f"rtp/{role}/state" not in rec.topics
         own = read_recording(log)
         assert own.run["mode"] == "node" and own.complete
-        assert len(own.topics[f"rtp/{role}/state"]) > 9000  # 1 kHz over the 9 s run and its pre-roll
+        assert len(own.topics[f"rtp/{role}/state"]) > 6000  # 1 kHz over the 6 s run (and some pre-roll)
     merged_json = tmp_path / "merged.json"
     from rt_pipeline.cli import main  # the merge, as a user runs it on the run's host
 
