@@ -1,9 +1,11 @@
 """``rtp reproduce``: the thesis's seven experiment sets, several seeds each, beside Tables 5-1 to 5-4.
 
-For every set, estimator (by default ``lmi`` and ``thesis``: the UIO with the designed and with the printed gains)
-and seed a full run (lockstep by default: deterministic, all components in one process) is recorded and
-analysed; the markdown summary gives, per set and axis, the steady-state RMS (mean and spread over the seeds)
-beside the thesis's value, and the times to 5 cm and 2 cm. The Tables 5-1/5-2 experiment is redone as
+For every set, estimator (by default the project's default estimator, ``lmi`` and ``thesis``: the UIO with the
+designed and with the printed gains) and seed (0, 1, ...) a full run (lockstep by default: deterministic, all
+components in one process) is recorded and analysed; the markdown summary starts with its headline, the default
+estimator's RMS against the thesis's per set and axis, then gives per estimator, set and axis the steady-state
+RMS in mm (mean, and spread over the seeds when there is more than one) beside the thesis's value, and the times
+to 5 cm and 2 cm. The Tables 5-1/5-2 experiment is redone as
 the thesis did it: Kc is re-estimated by least squares (Eq. 2-15) from exp1_set1's recording (the lab's ground
 truth normalised coordinates against the tracked pixels), and Exp. I set 2 and Exp. II set 1 are run with the
 calibrated and with the re-estimated Kc.
@@ -12,6 +14,7 @@ calibrated and with the re-estimated Kc.
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 import numpy as np
@@ -50,14 +53,34 @@ def recovered_kc(recording: Path) -> tuple[np.ndarray, float]:
 
 
 def _mean_spread(values: list[float]) -> tuple[float, float]:
+    """Mean and standard deviation of the finite values (NaN, NaN when there is none: no warning)."""
     a = np.array(values, dtype=float)
-    return float(np.nanmean(a)), float(np.nanstd(a))
+    a = a[np.isfinite(a)]
+    return (float(a.mean()), float(a.std())) if a.size else (math.nan, math.nan)
 
 
-def reproduce(sets: list[str] | None = None, seeds: int = 5, estimators: tuple[str, ...] = ("lmi", "thesis"),
+def _mm(values_m: list[float], seeds: int) -> str:
+    """A cell in mm: the mean, with its spread over the seeds only when there is more than one."""
+    m, s = _mean_spread(values_m)
+    if not math.isfinite(m):
+        return "n/a"
+    return f"{1e3 * m:.2f} ± {1e3 * s:.2f}" if seeds > 1 else f"{1e3 * m:.2f}"
+
+
+def default_estimator() -> str:
+    """The estimator the project's configs run (``observer.estimator`` of the default set): the headline's."""
+    return load_config().observer.estimator
+
+
+def reproduce(sets: list[str] | None = None, seeds: int = 5, estimators: tuple[str, ...] | None = None,
               out_dir: Path = Path("out/reproduce"), mode: str = "lockstep", duration_s: float | None = None,
               progress: bool = True, keep_recordings: bool = False) -> str:
+    """Every set with every estimator over seeds 0 .. ``seeds`` - 1, and the Kc experiment; the markdown summary.
+    ``estimators`` default to the project's default estimator, ``lmi`` and ``thesis``; the default estimator is
+    always run (the summary's headline)."""
     sets = sets or list_experiments()
+    headline = default_estimator()
+    estimators = tuple(dict.fromkeys((headline, *(estimators or ("lmi", "thesis")))))
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs = [(name, est, seed) for name in sets for est in estimators for seed in range(seeds)]
     results: dict[tuple[str, str], list[dict]] = {}
@@ -69,7 +92,7 @@ def reproduce(sets: list[str] | None = None, seeds: int = 5, estimators: tuple[s
             results.setdefault((name, est), []).append(run_one(cfg, est, seed, out_dir, mode, keep))
             bar.advance()
         kc_rows = _kc_experiment(estimators[0], out_dir, mode, duration_s, bar) if "exp1_set1" in sets else []
-    return _markdown(sets, estimators, seeds, results, kc_rows, mode)
+    return _markdown(sets, estimators, seeds, results, kc_rows, mode, headline)
 
 
 def with_duration(cfg: ExperimentConfig, duration_s: float | None) -> ExperimentConfig:
@@ -100,15 +123,18 @@ def _kc_experiment(estimator: str, out_dir: Path, mode: str, duration_s: float |
     return rows
 
 
-def _markdown(sets, estimators, seeds, results, kc_rows, mode) -> str:
-    lines = [f"# Thesis experiments reproduced ({mode}, {seeds} seed{'s' if seeds != 1 else ''} per set)", "",
-             "Steady-state RMS position error (m) over t >= settle time, mean +- spread over the seeds, beside the "
+def _markdown(sets, estimators, seeds, results, kc_rows, mode, headline) -> str:
+    seed_text = "seed 0" if seeds == 1 else f"seeds 0 to {seeds - 1}"
+    spread = "mean ± standard deviation over the seeds" if seeds > 1 else "one seed, so no spread"
+    lines = [f"# Thesis experiments reproduced ({mode}, {seed_text} per set: the runs' --seed)", "",
+             f"Steady-state RMS position error in mm over t >= the set's settle time ({spread}), beside the "
              "thesis's Tables 5-3 and 5-4; times (s) after which |e| stays below 5 cm and 2 cm (-: not by the "
              "end of the run).", ""]
+    lines += _headline(sets, headline, seeds, results)
     for est in estimators:
-        lines += [f"## Estimator: {est}", "",
-                  "| set | x (m) | thesis x | y (m) | thesis y | z (m) | thesis z | to 5 cm (s) | to 2 cm (s) |"
-                  " final / initial abs error (m) | tracking (px) |",
+        lines += [f"## Estimator: {est}" + (" (the default)" if est == headline else ""), "",
+                  "| set | x (mm) | thesis x | y (mm) | thesis y | z (mm) | thesis z | to 5 cm (s) | to 2 cm (s) |"
+                  " final / initial abs error (mm) | tracking (px) |",
                   "|---|---|---|---|---|---|---|---|---|---|---|"]
         for name in sets:
             rs = results.get((name, est), [])
@@ -117,31 +143,56 @@ def _markdown(sets, estimators, seeds, results, kc_rows, mode) -> str:
             cells = [name]
             thesis = rs[0]["thesis_rms_m"]
             for axis in "xyz":
-                m, s = _mean_spread([r["rms_m"][axis] for r in rs])
-                cells += [f"{m:.4f} +- {s:.4f}", f"{thesis[axis]:.4f}"]
+                cells += [_mm([r["rms_m"][axis] for r in rs], seeds), f"{1e3 * thesis[axis]:.2f}"]
             for key in ("time_to_5cm_s", "time_to_2cm_s"):
                 reached = [r[key] for r in rs if r[key] is not None]
                 cells.append(f"{np.mean(reached):.2f}" if len(reached) == len(rs) else
                              f"{np.mean(reached):.2f} ({len(reached)} of {len(rs)} seeds)" if reached else "-")
             final, initial = (_mean_spread([r[k] for r in rs])[0] for k in ("final_error_m", "initial_error_m"))
-            cells.append(f"{final:.3f} / {initial:.3f}")
+            cells.append(f"{1e3 * final:.1f} / {1e3 * initial:.1f}")
             cells.append(f"{_mean_spread([r['tracking_rms_px'] for r in rs])[0]:.3f}")
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
     if kc_rows:
         (_, K, residual), rows = kc_rows[0], kc_rows[1:]
-        lines += ["## Tables 5-1 and 5-2: calibrated Kc against the Kc re-estimated from exp1_set1", "",
+        lines += [f"## Tables 5-1 and 5-2: calibrated Kc against the Kc re-estimated from exp1_set1 ({estimators[0]}, "
+                  "seed 0)", "",
                   f"Re-estimated Kc (Eq. 2-15, pixel residual {residual:.3f} px RMS): f = {K[0, 0]:.2f}, "
                   f"alpha f = {K[1, 1]:.2f}, cx = {K[0, 2]:.2f}, cy = {K[1, 2]:.2f}.", "",
-                  "| set | axis | calibrated Kc (m) | re-estimated Kc (m) | thesis w/o optimisation | thesis with |",
+                  "| set | axis | calibrated Kc (mm) | re-estimated Kc (mm) | thesis w/o optimisation (mm) | "
+                  "thesis with (mm) |",
                   "|---|---|---|---|---|---|"]
         for name, before, after, t_without, t_with in rows:
             for i, axis in enumerate("xyz"):
-                tw = f"{t_without[i]:.4f}" if t_without else ""
-                tw2 = f"{t_with[i]:.4f}" if t_with else ""
-                lines.append(f"| {name} | {axis} | {before[axis]:.4f} | {after[axis]:.4f} | {tw} | {tw2} |")
+                tw = f"{1e3 * t_without[i]:.2f}" if t_without else ""
+                tw2 = f"{1e3 * t_with[i]:.2f}" if t_with else ""
+                lines.append(f"| {name} | {axis} | {1e3 * before[axis]:.2f} | {1e3 * after[axis]:.2f} | {tw} | "
+                             f"{tw2} |")
         lines.append("")
     return "\n".join(lines)
+
+
+def _headline(sets, headline: str, seeds: int, results) -> list[str]:
+    """The answer first: the default estimator's RMS against the thesis's, per set and axis, and how many of
+    them are at or below it."""
+    rows, at_or_below, judged = [], 0, 0
+    for name in sets:
+        rs = results.get((name, headline), [])
+        if not rs:
+            continue
+        cells = [name]
+        for axis in "xyz":
+            ours = _mean_spread([r["rms_m"][axis] for r in rs])[0]
+            thesis = rs[0]["thesis_rms_m"][axis]
+            ok = math.isfinite(ours) and ours <= thesis
+            at_or_below += ok
+            judged += 1
+            cells.append(f"{_mm([r['rms_m'][axis] for r in rs], seeds)} vs {1e3 * thesis:.2f}"
+                         + ("" if ok else " (above)"))
+        rows.append("| " + " | ".join(cells) + " |")
+    return [f"## Headline: {headline} (the project's default estimator) against the thesis", "",
+            f"{at_or_below} of {judged} set-axis RMS values at or below the thesis's (ours vs thesis, mm).", "",
+            "| set | x | y | z |", "|---|---|---|---|", *rows, ""]
 
 
 class Progress:

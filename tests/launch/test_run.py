@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -175,8 +176,13 @@ def test_reproduce_writes_the_tables_and_redoes_the_kc_experiment(tmp_path: Path
                           cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     text = (out / "summary.md").read_text()
-    assert "| exp1_set1 |" in text and "0.0016" in text  # our row beside Table 5-3's x value
+    assert "| exp1_set1 |" in text and "| 1.60 |" in text  # our row beside Table 5-3's x value, in mm
+    headline = text.index("## Headline: riccati (the project's default estimator) against the thesis")
+    assert headline < text.index("## Estimator: riccati (the default)") < text.index("## Estimator: lmi")
+    assert re.search(r"\d of 3 set-axis RMS values at or below the thesis's", text)
+    assert "±" not in text and "seed 0 per set" in text  # one seed: no spread
     assert "Re-estimated Kc" in text and "| exp1_set2 | z |" in text and "| exp2_set1 | z |" in text
+    assert "Warning" not in proc.stderr, proc.stderr
     bad = subprocess.run([sys.executable, "-m", "rt_pipeline", "reproduce", "--sets", "nope"], cwd=ROOT,
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "unknown set" in bad.stderr and "Traceback" not in bad.stderr
