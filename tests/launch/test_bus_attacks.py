@@ -125,7 +125,9 @@ def _same_run(attacked, clean: dict) -> None:
     for run in (summary, clean):  # a loaded host may miss loop periods (degraded): nothing else may be wrong
         assert run["verdict"] in ("ok", "degraded"), run["reasons"]
         assert all(HOST_TIMING.search(reason) for reason in run["reasons"]), run["reasons"]
-    assert summary["frames"]["received"] == clean["frames"]["received"] == 181  # 6 s at 30 Hz, + 1
+    # 6 s at 30 Hz, + 1; frames go with zenoh's DROP congestion control (a late frame is worth nothing), so a
+    # loaded host may lose one on the way
+    assert clean["frames"]["received"] >= 180 and abs(summary["frames"]["received"] - clean["frames"]["received"]) <= 1
     for axis in "xyz":  # two real-time runs of one seed differ by the host's timing alone: SAME_SEED_SPREAD_M
         assert abs(summary["rms_m"][axis] - clean["rms_m"][axis]) < SAME_SEED_SPREAD_M, (
             axis, summary["rms_m"], clean["rms_m"])
