@@ -223,6 +223,8 @@ class RealtimeConfig:
                              doc="a robot that hears no launcher heartbeat (10 Hz) this long stops its arm")
     on_process_fault: str = _f("stop", choices=("stop", "continue"),
                                doc="a process died or hung: stop the run (default) or go on without it")
+    nice: int = _f(-10, lo=-20, hi=0, doc="nice value of the launcher and every process it starts, for the run "
+                   "(0: unchanged): their share of the cores over other load on the host")
     cpu_latency_us: int = _f(0, lo=-1, hi=10_000_000, doc="PM QoS CPU wake-up latency requested for the run "
                              "(/dev/cpu_dma_latency, as cyclictest does; 0: the shallowest idle state; -1: none)")
     lock_memory: bool = _f(True, doc="mlockall in the robots' processes: no page fault inside a 1 kHz loop")

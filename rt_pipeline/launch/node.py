@@ -30,6 +30,7 @@ from rt_pipeline.io.bus import Bus, BusConfig, free_tcp_port
 from rt_pipeline.io.files import write_private
 from rt_pipeline.io.recorder import RecorderProcess
 from rt_pipeline.launch.devices import DEVICE_ORDER
+from rt_pipeline.rt.host import NiceRequest
 from rt_pipeline.rt.zenoh_config import load_zenoh_file, open_error
 from rt_pipeline.wire import keys
 
@@ -208,6 +209,9 @@ def run_node(role: str, connect: tuple[str, ...], out_dir: Path, config: str | N
     out_dir.mkdir(parents=True, exist_ok=True)
     config_file = out_dir / f"{role}_config.json"
     config_file.write_text(json.dumps(resolved))
+    weight = NiceRequest(int(resolved.get("realtime", {}).get("nice", 0)))  # the device and this host's log
+    if weight.note:
+        print(f"rtp node {role}: {weight.note}", file=sys.stderr, flush=True)
     log = None
     if offset is not None and zenoh_config:
         facts = {"mode": "node", "role": role, "seed": seed, "hub": ", ".join(connect),
@@ -236,6 +240,7 @@ def run_node(role: str, connect: tuple[str, ...], out_dir: Path, config: str | N
             child.kill()
             child.wait()
         failure = log.close() if log is not None else ""
+        weight.close()
     if failure:
         print(f"rtp node {role}: this host's log was cut short: {failure}", file=sys.stderr, flush=True)
         return code or 1

@@ -35,7 +35,7 @@ from rt_pipeline.io.serial_link import PtyPair
 from rt_pipeline.launch.devices import DEVICE_ORDER
 from rt_pipeline.nodes.workstation import MODULE as WORKSTATION
 from rt_pipeline.rt.handshake import CONTROL_KEY_ENV, CONTROL_KEY_FILE, HEARTBEAT, CommandSigner
-from rt_pipeline.rt.host import LAUNCHER_PID_ENV, CpuLatencyRequest
+from rt_pipeline.rt.host import LAUNCHER_PID_ENV, CpuLatencyRequest, NiceRequest
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import Health, ProcessState, decode
 
@@ -306,13 +306,16 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
     if security is not None and not security.fresh:
         for warning in security_warnings(security.folder):
             print(f"rtp run: warning: {warning}", file=sys.stderr, flush=True)
+    weight = NiceRequest(cfg.realtime.nice)  # before the run's sessions, threads and processes start
     try:
         bus = Bus(security.router_bus(hub) if security is not None else BusConfig(listen=(hub,)))
     except Exception as exc:  # zenoh raises its own error type for an endpoint it cannot listen on
+        weight.close()
         raise LaunchError(f"cannot open the bus hub on {hub} (bus.hub): {exc}") from None
     latency = CpuLatencyRequest(cfg.realtime.cpu_latency_us)  # for the whole run, every process's wake-ups
-    if latency.note:
-        print(f"rtp run: {latency.note}", file=sys.stderr, flush=True)
+    for note in (weight.note, latency.note):
+        if note:
+            print(f"rtp run: {note}", file=sys.stderr, flush=True)
     puma_end, workstation_end, pty = _serial_ends(cfg, run_dir)
     secured = f"secured (role files in {security.folder})" if security is not None else "open to any local process"
     print(f"rtp run: bus hub {hub}; bus {secured}; serial: workstation {workstation_end}, PUMA "
@@ -501,12 +504,14 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
         counters = _workstation_counters(process_stats.get("workstation", {}))
         facts.update(serial=facts["serial"] | {"relay_dropped": dict(pty.dropped) if pty else {}},
                      cpu_latency_request_us=cfg.realtime.cpu_latency_us if latency.active else None,
+                     nice=cfg.realtime.nice if weight.active else 0,
                      cpu=cpu.report(), t0_ns=locals().get("t0", 0), loops=loops, counters=counters,
                      failure=str(failure) if failure else "", faults=faults,
                      refused=_refused(process_stats, refused_keys), clocks=dict(clocks.estimates), ended=True)
         failure = _finish_recording(recorder, facts, run_dir, failure)
         bus.close()
         latency.close()
+        weight.close()
         if pty is not None:
             pty.close()
     if failure is not None:

@@ -6,16 +6,20 @@
   is what cyclictest does by default and what real-time Linux guides prescribe. The cost is power, for the run.
 - **Memory locking** (``lock_memory``): ``mlockall(MCL_CURRENT | MCL_FUTURE)``, so that no page of the loop's
   process is paged out or faulted in lazily mid-loop.
+- **Scheduling weight** (``NiceRequest``): a negative nice value for every thread of the launcher while a run
+  lasts, inherited by every process it starts, so that the run's processes keep their share of the cores over
+  ordinary load on the host (a build, a test runner); the robots' loops go further, to SCHED_FIFO.
 - **Ending with the launcher** (``end_with_launcher``): a process started by ``rtp run`` asks the kernel for
   SIGTERM when the launcher dies (``prctl(PR_SET_PDEATHSIG)``), so that a killed launcher leaves no device
   running on.
 
-Both need root or the matching capability (CAP_SYS_NICE is not enough for the first: the device file is root's
-by default; CAP_IPC_LOCK or a high RLIMIT_MEMLOCK for the second).
+Each needs root or the matching capability (CAP_SYS_NICE is not enough for the first: the device file is root's
+by default; CAP_IPC_LOCK or a high RLIMIT_MEMLOCK for the second; CAP_SYS_NICE or RLIMIT_NICE for the third).
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import os
 import signal
@@ -84,6 +88,59 @@ class CpuLatencyRequest:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class NiceRequest:
+    """Sets the nice value of every thread of this process to ``nice`` until ``close()``, which puts back each
+    thread's own; threads and processes started meanwhile inherit it (Linux keeps a nice value per thread).
+
+    ``active`` says whether it was applied; ``note`` says why not, in one line. ``nice = 0`` changes nothing
+    (``realtime.nice``); a value above a thread's present one is never applied (that would lower a priority
+    the user gave)."""
+
+    def __init__(self, nice: int) -> None:
+        self.nice = int(nice)
+        self._previous: dict[int, int] = {}
+        self.note = ""
+        if self.nice == 0:
+            return
+        for tid in _thread_ids():
+            try:
+                old = os.getpriority(os.PRIO_PROCESS, tid)
+                if old > self.nice:
+                    os.setpriority(os.PRIO_PROCESS, tid, self.nice)
+                    self._previous[tid] = old
+            except ProcessLookupError:  # the thread has ended meanwhile
+                continue
+            except OSError as exc:
+                self.note = (f"nice {self.nice} not set: {exc.strerror} (needs root, CAP_SYS_NICE or RLIMIT_NICE); "
+                             "the run's processes share the cores equally with any other load (realtime.nice)")
+                self.close()
+                return
+
+    @property
+    def active(self) -> bool:
+        return bool(self._previous)
+
+    def close(self) -> None:
+        """Put every thread changed back to its own value (raising a nice value needs no privilege)."""
+        for tid, old in self._previous.items():
+            with contextlib.suppress(OSError):
+                os.setpriority(os.PRIO_PROCESS, tid, old)
+        self._previous = {}
+
+    def __enter__(self) -> NiceRequest:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _thread_ids() -> list[int]:
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:  # no procfs: the calling thread only
+        return [0]
 
 
 def current_cpu_latency_us(path: str = CPU_DMA_LATENCY) -> int | None:

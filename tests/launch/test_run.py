@@ -96,6 +96,7 @@ def test_realtime_run_loses_nothing_and_agrees_with_lockstep(tmp_path: Path) -> 
     assert set(rt["loops"]) >= {"puma", "two_link"}
     # the workstation's books on the bus (rtp/workstation/status), the last one after its final frame
     rec = read_recording(rt_path, skip=(FRAME_TOPIC,))
+    assert rec.run["nice"] == (cfg.realtime.nice if os.geteuid() == 0 else 0)  # the run's processes' weight
     books = rec.topics["rtp/workstation/status"]
     assert books[-1]["frames"] == books[-1]["tracked"] == books[-1]["estimates"] == rt["frames"]["received"]
     assert books[-1]["velocities"] == rt["velocity_messages"]["received"]

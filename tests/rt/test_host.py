@@ -45,3 +45,46 @@ def test_lock_memory_locks_the_process_or_says_why_not():
         assert locked_kb > 10_000  # the interpreter and numpy, at least
     else:
         assert "realtime.lock_memory" in notes and locked_kb == 0
+
+
+_NICE_PROBE = """
+import os, subprocess, sys, threading
+from rt_pipeline.rt.host import NiceRequest
+if len(sys.argv) > 1:
+    os.setuid(65534)  # nobody: no privilege to lower a nice value
+before = threading.Event(); done = threading.Event()
+started = threading.Thread(target=lambda: (before.set(), done.wait()), daemon=True)
+started.start(); before.wait()
+with NiceRequest(-5) as request:
+    tids = os.listdir("/proc/self/task")
+    values = sorted({os.getpriority(os.PRIO_PROCESS, int(t)) for t in tids})
+    child = subprocess.run(["cut", "-d", " ", "-f", "19", "/proc/self/stat"], capture_output=True,
+                           text=True).stdout.strip()  # field 19: the nice value cut inherited
+    print(request.active, values, child, repr(request.note))
+done.set(); started.join()
+print(sorted({os.getpriority(os.PRIO_PROCESS, int(t)) for t in os.listdir("/proc/self/task")}))
+"""
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="lowering a nice value needs root")
+def test_a_nice_request_covers_every_thread_and_child_and_is_undone_on_close():
+    out = subprocess.run([sys.executable, "-c", _NICE_PROBE], capture_output=True, text=True, timeout=60,
+                         check=True).stdout.splitlines()
+    assert out == ["True [-5] -5 ''", "[0]"]
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="needs root to drop to an unprivileged user")
+def test_a_nice_request_without_privilege_changes_nothing_and_says_so_in_one_line():
+    out = subprocess.run([sys.executable, "-c", _NICE_PROBE, "unprivileged"], capture_output=True, text=True,
+                         timeout=60, check=True).stdout.splitlines()
+    active, values, child, note = out[0].split(" ", 3)
+    assert (active, values, child) == ("False", "[0]", "0")
+    assert "realtime.nice" in note and "\\n" not in note
+    assert out[1] == "[0]"
+
+
+def test_nice_zero_is_no_request():
+    from rt_pipeline.rt.host import NiceRequest
+
+    request = NiceRequest(0)
+    assert not request.active and not request.note
