@@ -16,7 +16,6 @@ One lockstep recording (a tuning seed, apart from the judged seeds 100-104), Kc 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import tempfile
@@ -28,7 +27,7 @@ from rt_pipeline.experiment.config import load_config
 from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
 from rt_pipeline.launch.lockstep import run_lockstep
 from rt_pipeline.study.analysis import analyse, relative_position
-from rt_pipeline.study.compare import thesis_kc
+from rt_pipeline.study.kc import resolve_kc
 from rt_pipeline.study.replay import run_on_recording
 from rt_pipeline.study.reproduce import with_duration
 
@@ -54,9 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", default=None, help="write the numbers here")
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="rtp-bias-") as tmp:
-        K, _ = thesis_kc(Path(tmp), args.duration)
-        cfg = with_duration(load_config(args.set), args.duration)
-        cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, K_c=tuple(map(tuple, K))))
+        cfg, _ = resolve_kc(with_duration(load_config(args.set), args.duration))  # Kc re-estimated (study.kc)
         path = Path(tmp) / "run.mcap"
         run_lockstep(cfg, seed=args.seed, recording=path)
         rec = read_recording(path, skip=(FRAME_TOPIC,))
@@ -78,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     true_received = [{**true_twist[r["seq"]], "sample_time_ns": r["sample_time_ns"]} for r in received]
     inputs = {"as run": (None, received), "exact pixels": (exact_pixel, received), "true twist": (None, true_received)}
     after = a.t_s >= cfg.experiment.settle_s
-    report: dict = {"set": args.set, "seed": args.seed, "Kc": K.tolist(), "estimators": {}}
+    report: dict = {"set": args.set, "seed": args.seed, "Kc": [list(row) for row in cfg.camera.K_c], "estimators": {}}
     print(f"{args.set}, seed {args.seed}: error at t >= {cfg.experiment.settle_s:g} s against the lab's ground truth "
           "(mm, x / y / z)")
     for kind in args.estimators.split(","):

@@ -23,7 +23,7 @@ from rt_pipeline.experiment.config import load_config
 from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
 from rt_pipeline.launch.lockstep import run_lockstep
 from rt_pipeline.study.analysis import analyse
-from rt_pipeline.study.compare import thesis_kc
+from rt_pipeline.study.kc import resolve_kc
 from rt_pipeline.study.replay import run_on_recording
 
 KINDS = ("lmi", "scheduled", "riccati", "ekf")
@@ -51,8 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     base = load_config(args.set)
-    K, _ = thesis_kc(out)  # as in `rtp reproduce --estimators`: Kc re-estimated from exp1_set1 (seed 0)
-    base = dataclasses.replace(base, camera=dataclasses.replace(base.camera, K_c=tuple(map(tuple, K))))
+    base, _ = resolve_kc(base)  # camera.K_c_source: Kc re-estimated from a calibration run of exp1_set1
     thesis = base.thesis.rms_m if base.thesis else None
     lines = [f"# {args.set}: RMS at t >= {base.experiment.settle_s:g} s (mm, x / y / z) against the target's speed",
              "", f"Seed {args.seed}, lockstep, Kc re-estimated from exp1_set1 as in the thesis. Thesis (Table 5-4): "

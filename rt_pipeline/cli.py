@@ -542,6 +542,16 @@ def _prediction(cfg: ExperimentConfig):
     return prediction
 
 
+def _resolved_kc(cfg: ExperimentConfig):
+    """The config with the workstation's Kc (``camera.K_c_source``) and the choice, said in one line; a
+    calibration run not yet cached is announced first (it takes seconds, once per camera and code)."""
+    from rt_pipeline.study.kc import resolve_kc  # lazy (module docstring): the run's machinery
+
+    cfg, kc = resolve_kc(cfg, announce=lambda line: print(line, flush=True))
+    print(kc.text(), flush=True)
+    return cfg, kc
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from rt_pipeline.experiment.tracking import check_tracker  # lazy (module docstring)
 
@@ -554,6 +564,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         cfg = with_remote_devices(cfg, args.listen, args.remote)
     if (reason := check_tracker(cfg)) is not None:
         raise UserError(f"{cfg.source}: {reason}")
+    cfg, kc = _resolved_kc(cfg)
     estimator = _build_estimator(cfg)  # its design is start-up, before the run's clock
     out_dir = Path(args.out)
     rec_path = out_dir / f"{cfg.experiment.id}_{args.mode}_seed{args.seed}.mcap"
@@ -565,14 +576,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         started = time.perf_counter()
         print(f"{cfg.experiment.id}: lockstep run ({cfg.experiment.duration_s:g} s on a simulated clock), "
               f"estimator: {cfg.observer.estimator}", flush=True)
-        run_lockstep(cfg, seed=args.seed, recording=rec_path, estimator=estimator)
+        run_lockstep(cfg, seed=args.seed, recording=rec_path, estimator=estimator, kc=kc.to_dict())
     else:
         from rt_pipeline.launch.realtime import run_realtime  # lazy (module docstring)
 
         _check_camera_source(cfg)
         started = time.perf_counter()
         try:
-            run_realtime(cfg, seed=args.seed, recording=rec_path, status=not args.quiet)
+            run_realtime(cfg, seed=args.seed, recording=rec_path, status=not args.quiet, kc=kc.to_dict())
         except LaunchError as exc:
             print(f"rtp run: {exc}", file=sys.stderr)
             if rec_path.exists():

@@ -100,7 +100,11 @@ class CameraConfig:
     height_px: int = _f(480, lo=32, hi=8192)
     frame_rate_hz: float = _f(30.0, lo=1.0, hi=1000.0)
     K_c: Matrix = _f(shape=(3, 3), lo=-1e5, hi=1e5,
-                     doc="intrinsics the workstation uses (calibrated): [[f, s, cx], [0, alpha f, cy], [0, 0, 1]]")
+                     doc="intrinsics from the camera's calibration: [[f, s, cx], [0, alpha f, cy], [0, 0, 1]] (the "
+                         "workstation's with K_c_source = configured)")
+    K_c_source: str = _f("reestimated", choices=("reestimated", "configured"),
+                         doc="the workstation's Kc: reestimated, by Eq. 2-15 from a calibration run of this camera "
+                             "(exp1_set1, cached; the emulated camera only); configured, K_c as written")
     K_c_true: Matrix = _f(shape=(3, 3), lo=-1e5, hi=1e5,
                           doc="intrinsics the emulated camera renders with (optimised), of the same form")
     source_url: str = _f("zenoh:rtp/camera/frame", doc="where the workstation grabs frames: zenoh:KEY (the "

@@ -65,7 +65,7 @@ _PLAN_CACHE: dict = {}
 
 def run_lockstep(cfg: ExperimentConfig, seed: int = 0, log: list | None = None, recording: Path | None = None,
                  faults: tuple[Fault, ...] = (), estimator: Estimator | None = None,
-                 notices: bool = True) -> RunResult:
+                 notices: bool = True, kc: dict | None = None) -> RunResult:
     """Every component in one process on a simulated clock: deterministic for a seed.
 
     ``notices``: the workstation's tracking lines (target found, not found) on stderr; off for studies that run
@@ -74,7 +74,8 @@ def run_lockstep(cfg: ExperimentConfig, seed: int = 0, log: list | None = None, 
     The workstation runs ``estimator`` (default: the config's, ``make_estimator``). With ``recording`` every
     stream goes into that MCAP file (``rt_pipeline.io.recorder``). ``faults`` (default: the config's
     ``faults.schedule``): lost velocities, dropped, black or resized frames, the marker out of view; what was
-    injected is in the result's counters ("injected").
+    injected is in the result's counters ("injected"). ``kc``: where the config's ``camera.K_c`` came from
+    (``study.kc.KcChoice.to_dict()``), for the run's facts; None: as configured.
     """
     if faults:  # the plan goes into the config, where the camera finds its scene faults as in real time
         cfg = dataclasses.replace(cfg, faults=dataclasses.replace(cfg.faults, schedule=schedule_text(tuple(faults))))
@@ -134,7 +135,8 @@ def run_lockstep(cfg: ExperimentConfig, seed: int = 0, log: list | None = None, 
         counters["injected"] = {**frames.injected, **velocities.injected}
     if recorder is not None:
         recorder.add_metadata("rtp.run", {"mode": "lockstep", "seed": seed, "estimator": cfg.observer.estimator,
-                                          "t0_ns": EPOCH_NS, "counters": counters, "loops": {}})
+                                          "t0_ns": EPOCH_NS, "counters": counters, "loops": {},
+                                          "kc": kc})
         recorder.close()
     return RunResult(cfg, "lockstep", seed, workstation, truth, sent, counters)
 

@@ -282,14 +282,15 @@ def with_remote_devices(cfg: ExperimentConfig, listen: str | None, remote: tuple
 
 def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = None,
                  status: bool = True, ready_timeout_s: float = 60.0, lead_s: float = 0.5,
-                 on_bus=None) -> dict:
+                 on_bus=None, kc: dict | None = None) -> dict:
     """Make the pty pair and the zenoh hub, start the four processes, wait until each reports READY, start them
     on a common t0, record every stream, and shut everything down on completion, on Ctrl-C or when a process
     dies (LaunchError naming it; the recording so far is kept and readable).
 
     ``on_bus(bus, hub)`` (optional) is called once the launcher's session is up, before the processes start
     (``rtp bench`` attaches its probes there). The result holds the recording's path, the loops' health, the
-    workstation's counters and, per process, the statistics it printed when its loop ended."""
+    workstation's counters and, per process, the statistics it printed when its loop ended. ``kc``: where the
+    config's ``camera.K_c`` came from (``study.kc.KcChoice.to_dict()``), for the run's facts; None: as configured."""
     recording = Path(recording) if recording is not None else Path("out") / f"{cfg.experiment.id}_realtime.mcap"
     run_dir = recording.with_suffix("")
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -326,7 +327,7 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
         on_bus(bus, hub)
     facts = {"mode": "realtime", "seed": seed, "estimator": cfg.observer.estimator, "hub": hub,
              "security": "off" if security is None else ("run" if security.fresh else str(security.folder)),
-             "serial": {"workstation": workstation_end, "puma": puma_end}, "ended": False}
+             "serial": {"workstation": workstation_end, "puma": puma_end}, "kc": kc, "ended": False}
     # the facts known at the start go in first: a file whose launcher was killed still says what run it holds
     recorder = RecorderProcess(recording, cfg.to_dict(), run=facts)
     streams = [bus.subscribe_fifo(key, 1 << 16) for key in _recorded_keys(cfg)]
@@ -439,6 +440,8 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
         pre_roll_s = 3.0  # the robots' pre-rolls start before t = 0
         t0 = time.monotonic_ns() + round((lead_s + pre_roll_s) * 1e9)
         control.put(signer.encode({"command": "start", "t0_ns": t0}))
+        print(f"rtp run: {', '.join(sorted(names))} ready; started, t = 0 in {lead_s + pre_roll_s:g} s (the robots' "
+              "pre-roll first)", file=sys.stderr, flush=True)
         watch.watch_all()  # from now on every process reports at 10 Hz until it stops
         end = t0 + round((cfg.experiment.duration_s + 3.0) * 1e9)
         measured_end = t0 + round(cfg.experiment.duration_s * 1e9)

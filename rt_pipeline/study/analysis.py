@@ -86,6 +86,8 @@ class RunAnalysis:
     #: what the error is taken against: "state" (the lab's poses: encoders, nominal mount) or, when a remote
     #: device's state stayed on its host and was not merged in, "truth" (the emulator's true poses)
     truth_source: str = "state"
+    kc: dict | None = None  # where the workstation's Kc came from (study.kc.KcChoice), None: not said
+    config_kc: tuple | None = None  # the recorded config's camera.K_c
 
     @property
     def error(self) -> np.ndarray:
@@ -123,7 +125,7 @@ class RunAnalysis:
             "cpu": self.cpu, "latency_us": self.latency_us,
             "prediction": self.prediction.to_dict() if self.prediction else None,
             "truncated": self.truncated, "recording": self.recording, "refused": self.refused,
-            "truth_source": self.truth_source,
+            "truth_source": self.truth_source, "kc": self.kc,
         }
 
 
@@ -198,6 +200,7 @@ def analyse(rec: Recording, prediction: ConvergencePrediction | None = None) -> 
         degraded_frames=degraded, serial=serial, loops=loops, recording=str(rec.path), latency_us=latency_us,
         cpu=run.get("cpu", {}), flags=flags, verdict=judge(facts, config.verdict), prediction=prediction,
         prediction_note=note, truncated=truncated, refused=refused, truth_source=truth_from,
+        kc=run.get("kc"), config_kc=config.camera.K_c,
     )
 
 
@@ -265,6 +268,19 @@ def _since(t: float | None) -> str:
     return "not by the end" if t is None else f"from {t:.2f} s"
 
 
+def kc_text(kc: dict | None, configured: tuple | None = None) -> str:
+    """The workstation's Kc in one line: re-estimated (from what, its residual) or configured (``kc``, as
+    ``study.kc.KcChoice.to_dict()`` gives it; None for a run that did not say: ``configured``, the recorded
+    config's ``camera.K_c``)."""
+    K = kc["K_c"] if kc else configured
+    values = f"f = {K[0][0]:.2f}, alpha f = {K[1][1]:.2f}, cx = {K[0][2]:.2f}, cy = {K[1][2]:.2f} px" if K else ""
+    if kc and kc["source"] == "reestimated":
+        return (f"K_c: re-estimated (Eq. 2-15) from {kc['calibration']}: {values}; residual "
+                f"{kc['residual_px']:.3f} px RMS over {kc['points']} points")
+    note = kc.get("note", "") if kc else "the run did not re-estimate it (camera.K_c as recorded)"
+    return f"K_c: configured ({values})" + (f"; {note}" if note else "")
+
+
 def report_text(analysis: RunAnalysis) -> str:
     """The run's report for people: what it did, what it did not, and its verdict."""
     s = analysis.summary()
@@ -278,6 +294,7 @@ def report_text(analysis: RunAnalysis) -> str:
     ]
     if thesis:
         lines.append(f"{'thesis (m)':16s}" + "".join(f"{thesis[k]:9.4f}" for k in "xyz"))
+    lines.append(kc_text(s["kc"], analysis.config_kc))
     skipped = s["convergence_frames_skipped"]
     lines.append(f"|e| from {_num(s['initial_error_m'], '.3f', ' m')} to {_num(s['final_error_m'], '.4f', ' m')}; "
                  f"below 5 cm {_since(s['time_to_5cm_s'])}, below 2 cm {_since(s['time_to_2cm_s'])}"

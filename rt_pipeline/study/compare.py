@@ -22,29 +22,14 @@ from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
 from rt_pipeline.launch.lockstep import run_lockstep
 from rt_pipeline.study.analysis import analyse
 from rt_pipeline.study.figures import plot_estimators
+from rt_pipeline.study.kc import resolve_kc
 from rt_pipeline.study.replay import run_on_recording
-from rt_pipeline.study.reproduce import Progress, recovered_kc, with_duration
+from rt_pipeline.study.reproduce import Progress, with_duration
 
 #: the judged seeds start here; nothing was tuned on emulated runs (the designs use the model and the sensor
 #: model only), and any future tuning must use seeds below this
 JUDGED_SEED0 = 100
-#: the seed of the calibration run whose recording gives the re-estimated Kc (kept apart from the judged seeds)
-CALIBRATION_SEED = 0
 KC_CHOICES = ("reestimated", "calibrated")
-
-
-def thesis_kc(out_dir, duration_s: float | None = None) -> tuple[np.ndarray, float]:
-    """The thesis's procedure (Section 5.1): Kc re-estimated by least squares (Eq. 2-15) from a lockstep run of
-    exp1_set1 (static point, seed ``CALIBRATION_SEED``), "used for the entire experiments". Returns (Kc, the pixel
-    residual RMS)."""
-    cfg = with_duration(load_config("exp1_set1"), duration_s)
-    cfg = dataclasses.replace(cfg, observer=dataclasses.replace(cfg.observer, estimator="lmi"))
-    path = Path(out_dir) / f"exp1_set1_calibration_seed{CALIBRATION_SEED}.mcap"
-    run_lockstep(cfg, seed=CALIBRATION_SEED, recording=path, notices=False)
-    try:
-        return recovered_kc(path)
-    finally:
-        path.unlink()
 
 
 def compare(sets: list[str], seeds: int, names: tuple[str, ...], out_dir, duration_s: float | None = None,
@@ -54,27 +39,23 @@ def compare(sets: list[str], seeds: int, names: tuple[str, ...], out_dir, durati
     and a figure per set. An estimator that cannot be built for a set says why in its row.
 
     ``kc``: the Kc the workstation and every estimator use: ``reestimated`` (the thesis's procedure, as its
-    Tables 5-3/5-4 were made: ``thesis_kc``) or ``calibrated`` (the configured one)."""
+    Tables 5-3/5-4 were made: ``study.kc``) or ``calibrated`` (the configured one)."""
     if kc not in KC_CHOICES:
         raise ValueError(f"kc must be one of {KC_CHOICES}, got {kc!r}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    K = None
-    if kc == "reestimated":
-        K, residual = thesis_kc(out_dir, duration_s)
-        kc_note = (f"Kc re-estimated by Eq. 2-15 from exp1_set1 (seed {CALIBRATION_SEED}, residual {residual:.3f} px), "
-                   f"used for every set as in the thesis: f = {K[0, 0]:.2f}, alpha f = {K[1, 1]:.2f}, "
-                   f"cx = {K[0, 2]:.2f}, cy = {K[1, 2]:.2f}.")
-    else:
-        kc_note = "Kc: the configured (calibrated) one."
+    kc_note = "Kc: the configured (calibrated) one."
     rows: dict[tuple[str, str], list[dict]] = {}
     curves: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
     notes: dict[tuple[str, str], str] = {}
     with Progress(progress, len(sets) * seeds) as bar:
         for name in sets:
             cfg = with_duration(load_config(name), duration_s)
-            if K is not None:
-                cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, K_c=tuple(map(tuple, K))))
+            source = "reestimated" if kc == "reestimated" else "configured"
+            cfg, choice = resolve_kc(dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera,
+                                                                                         K_c_source=source)))
+            if choice.source == "reestimated":
+                kc_note = f"{choice.text()}; used for every set as in the thesis."
             if decoupled_D(cfg) != cfg.observer.D and {"riccati", "ekf"} & set(names):
                 axis = "x" if decoupled_D(cfg)[0][0] else "y"
                 notes[(name, "decoupling")] = (
@@ -85,7 +66,7 @@ def compare(sets: list[str], seeds: int, names: tuple[str, ...], out_dir, durati
                 seed = JUDGED_SEED0 + k
                 bar.describe(f"{name} seed {seed}")
                 path = out_dir / f"{name}_seed{seed}.mcap"
-                run_lockstep(cfg, seed=seed, recording=path, notices=False)
+                run_lockstep(cfg, seed=seed, recording=path, notices=False, kc=choice.to_dict())
                 rec = read_recording(path, skip=(FRAME_TOPIC,))  # the estimators take the tracked pixels
                 base = analyse(rec)
                 for est in names:

@@ -5,10 +5,10 @@ designed and with the printed gains) and seed (0, 1, ...) a full run (lockstep b
 components in one process) is recorded and analysed; the markdown summary starts with its headline, the default
 estimator's RMS against the thesis's per set and axis, then gives per estimator, set and axis the steady-state
 RMS in mm (mean, and spread over the seeds when there is more than one) beside the thesis's value, and the times
-to 5 cm and 2 cm. The Tables 5-1/5-2 experiment is redone as
-the thesis did it: Kc is re-estimated by least squares (Eq. 2-15) from exp1_set1's recording (the lab's ground
-truth normalised coordinates against the tracked pixels), and Exp. I set 2 and Exp. II set 1 are run with the
-calibrated and with the re-estimated Kc.
+to 5 cm and 2 cm. Every run uses the Kc of its ``camera.K_c_source`` (by default re-estimated by Eq. 2-15
+from a calibration run of exp1_set1, ``study.kc``, as the thesis did before its Tables 5-3 and 5-4); the Tables
+5-1/5-2 experiment runs Exp. I set 2 and Exp. II set 1 with the configured (calibrated) Kc and with the
+re-estimated one.
 """
 
 from __future__ import annotations
@@ -26,17 +26,20 @@ from rt_pipeline.launch.lockstep import run_lockstep
 from rt_pipeline.launch.realtime import run_realtime
 from rt_pipeline.study.analysis import analyse
 from rt_pipeline.study.calibration_run import calibrate_recording
+from rt_pipeline.study.kc import resolve_kc
 
 
 def run_one(cfg: ExperimentConfig, estimator: str, seed: int, out_dir: Path, mode: str = "lockstep",
             keep: bool = True) -> dict:
-    """One recorded run of the set with ``estimator`` in the workstation; its analysis's summary."""
+    """One recorded run of the set with ``estimator`` in the workstation and the Kc of its
+    ``camera.K_c_source`` (``study.kc``); its analysis's summary."""
     cfg = dataclasses.replace(cfg, observer=dataclasses.replace(cfg.observer, estimator=estimator))
+    cfg, kc = resolve_kc(cfg)
     path = out_dir / f"{cfg.experiment.id}_{estimator}_{mode}_seed{seed}.mcap"
     if mode == "lockstep":
-        run_lockstep(cfg, seed=seed, recording=path, notices=False)
+        run_lockstep(cfg, seed=seed, recording=path, notices=False, kc=kc.to_dict())
     else:
-        run_realtime(cfg, seed=seed, recording=path, status=False)
+        run_realtime(cfg, seed=seed, recording=path, status=False, kc=kc.to_dict())
     summary = analyse(read_recording(path, skip=(FRAME_TOPIC,))).summary()
     if not keep:  # a recording is about 80 MB (every frame, lossless): keep only what was asked for
         path.unlink()
@@ -88,7 +91,7 @@ def reproduce(sets: list[str] | None = None, seeds: int = 5, estimators: tuple[s
         for name, est, seed in jobs:
             cfg = with_duration(load_config(name), duration_s)
             bar.describe(f"{name} {est} seed {seed}")
-            keep = keep_recordings or (name == "exp1_set1" and seed == 0)  # the Kc experiment reads that one
+            keep = keep_recordings
             results.setdefault((name, est), []).append(run_one(cfg, est, seed, out_dir, mode, keep))
             bar.advance()
         kc_rows = _kc_experiment(estimators[0], out_dir, mode, duration_s, bar) if "exp1_set1" in sets else []
@@ -102,18 +105,19 @@ def with_duration(cfg: ExperimentConfig, duration_s: float | None) -> Experiment
 
 
 def _kc_experiment(estimator: str, out_dir: Path, mode: str, duration_s: float | None, bar) -> list[tuple]:
-    base = out_dir / f"exp1_set1_{estimator}_{mode}_seed0.mcap"
-    if not base.exists():
-        run_one(with_duration(load_config("exp1_set1"), duration_s), estimator, 0, out_dir, mode)
-    K, residual = recovered_kc(base)
+    """Tables 5-1 and 5-2: Exp. I set 2 and Exp. II set 1 with the configured Kc and with the re-estimated one."""
     rows = []
+    K, residual = None, math.nan
     for name in ("exp1_set2", "exp2_set1"):
         cfg = with_duration(load_config(name), duration_s)
         bar.describe(f"{name}: calibrated vs re-estimated Kc")
-        before = run_one(cfg, estimator, 0, out_dir / "kc_calibrated", mode, keep=False)
+        configured = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, K_c_source="configured"))
+        before = run_one(configured, estimator, 0, out_dir / "kc_calibrated", mode, keep=False)
         bar.advance()
-        optimised = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, K_c=tuple(map(tuple, K))))
-        after = run_one(optimised, estimator, 0, out_dir / "kc_reestimated", mode, keep=False)
+        reestimated = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, K_c_source="reestimated"))
+        _, choice = resolve_kc(reestimated)
+        K, residual = np.array(choice.K_c), choice.residual_px
+        after = run_one(reestimated, estimator, 0, out_dir / "kc_reestimated", mode, keep=False)
         bar.advance()
         thesis = cfg.thesis
         rows.append((name, before["rms_m"], after["rms_m"],

@@ -188,9 +188,8 @@ def test_a_cut_link_between_the_hosts_ends_the_run_with_what_happened(tmp_path: 
     procs: list[Proc] = []
     try:
         run, nodes, out = _start_two_hosts(tmp_path, a, b, procs)
-        for role, node in zip(("puma", "two_link"), nodes, strict=True):
-            node.wait_line(f"rtp node {role}: run exp2_set1", 60)
-        time.sleep(7.0)  # the start handshake, the robots' 3 s pre-roll and a few seconds of the run
+        run.wait_line("rtp run: camera, puma, two_link, workstation ready; started, t = 0 in 3.5 s", 120)
+        time.sleep(5.5)  # the robots' pre-roll and 2 s of the run
         cut_ns = time.monotonic_ns()  # the namespaces share the machine's CLOCK_MONOTONIC
         _ip("-n", a, "link", "set", interface, "down")
         time.sleep(1.0)

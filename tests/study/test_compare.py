@@ -15,7 +15,7 @@ def test_compare_writes_a_table_and_a_figure(tmp_path):
         assert f"| {name} |" in text
     assert "| scheduled | scheduled: no common Lyapunov matrix" in text.split("## exp1_set4")[1]
     assert (tmp_path / "exp1_set1_estimators.png").stat().st_size > 10_000
-    assert "Kc re-estimated by Eq. 2-15 from exp1_set1" in text  # the thesis's procedure, by default
+    assert "K_c: re-estimated (Eq. 2-15) from a calibration run (exp1_set1, seed 0" in text  # the thesis's way
     assert not list(tmp_path.glob("*.mcap"))  # recordings are not kept
     assert "## Goals: riccati (the default)" in text and "| exp1_set1 |" in text.split("## Goals")[1]
 
