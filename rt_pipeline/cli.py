@@ -461,7 +461,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         from rt_pipeline.study.figures import plot_run  # lazy (module docstring)
 
         figure = plot_run(run, Path(args.out) / f"{cfg.experiment.id}_simulate.png",
-                          title=f"{cfg.experiment.id}: {cfg.experiment.title} ({o.estimator})")
+                          title=f"{cfg.experiment.id}: {cfg.experiment.title} ({o.estimator})",
+                          thesis_rms_m=tuple(cfg.thesis.rms_m) if cfg.thesis else None)
         print(f"figure: {figure}")
     if args.json:
         _write_json(args.json, {
@@ -497,8 +498,10 @@ def _finish_report(rec_path: Path, out_dir: Path, json_path: str | None, accept_
     figure = None
     if analysis.t_s.size:
         name = f"{analysis.experiment}_{analysis.mode}_seed{analysis.seed}.png"
+        replaced = (out_dir / name).exists()
         figure = plot_recording(analysis, out_dir / name)
-    print(f"recording: {rec_path}\nfigure: {figure if figure else 'none (no estimate to plot)'}")
+    print(f"recording: {rec_path}\nfigure: {figure if figure else 'none (no estimate to plot)'}"
+          + (" (replaced the figure that was there)" if figure and replaced else ""))
     summary, extra = analysis.summary(), dict(extra or {})
     if lockstep_twin is not None:
         twin = out_dir / f"{analysis.experiment}_lockstep_seed{analysis.seed}.mcap"
@@ -765,7 +768,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     out = Path(args.out)
     estimators = _names_of(args.estimators, ESTIMATORS, "--estimators", "estimator")
     text = reproduce(_sets(args.sets), args.seeds, estimators, out, args.mode, args.duration,
-                     progress=not args.quiet, keep_recordings=args.keep_recordings)
+                     progress=not args.quiet, keep_recordings=args.keep_recordings, jobs=args.jobs)
     return _print_summary(text, out / "summary.md")
 
 
@@ -944,6 +947,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=_duration, default=None, help="seconds per run (default: the set's)")
     p.add_argument("--out", metavar="DIR", type=_out_dir, default="out/reproduce", help="(default: out/reproduce)")
     p.add_argument("--keep-recordings", action="store_true", help="keep every run's MCAP (about 80 MB each)")
+    p.add_argument("--jobs", type=_job_count, default=None,
+                   help="lockstep runs at a time (default: one per core; real-time runs go one at a time)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reproduce)
 
@@ -1045,6 +1050,11 @@ def _existing_file(text: str) -> str:
 def _seed(text: str) -> int:
     """--seed: 0 to MAX_SEED."""
     return _integer(text, 0, MAX_SEED)
+
+
+def _job_count(text: str) -> int:
+    """--jobs: 1 to 64 processes."""
+    return _integer(text, 1, 64)
 
 
 def _seed_count(text: str) -> int:

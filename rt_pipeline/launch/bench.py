@@ -579,6 +579,10 @@ def plot(result: BenchResult, path: Path) -> Path:
         v = np.sort(np.asarray(result.samples.get(name, []), dtype=float))
         if v.size:
             ax1.plot(v, np.arange(1, v.size + 1) / v.size, label=f"{name} (n={v.size})")
+    for goal, level, style in ((GOALS["end_to_end_p50"], 0.5, "--"), (GOALS["end_to_end_p99"], 0.99, ":")):
+        ax1.axvline(goal, color="k", lw=0.9, ls=style,
+                    label=f"goal: end_to_end p{round(level * 100)} under {goal / 1000:g} ms")
+        ax1.axhline(level, color="0.6", lw=0.6, ls=style)
     ax1.set_xscale("log")
     ax1.set_xlabel("latency (us)")
     ax1.set_ylabel("fraction of samples")
@@ -592,9 +596,18 @@ def plot(result: BenchResult, path: Path) -> Path:
         colour = "grey" if name.startswith("baseline") else "C0"
         ax2.plot([s["p50"], s["p99"]], [i, i], color=colour, lw=5, solid_capstyle="butt")
         ax2.plot(s["max"], i, "|", color="C3", ms=10)
+        if name == "end_to_end":
+            ax2.plot([GOALS["end_to_end_p50"], GOALS["end_to_end_p99"]], [i, i], "kv", ms=7,
+                     label="goals: end_to_end p50, p99")
     ax2.set_yticks(y, [n for n, _ in rows], fontsize=8)
     ax2.set_xscale("log")
     ax2.set_xlabel("us (bar: p50 to p99, red tick: max)")
+    if ax2.get_legend_handles_labels()[0]:
+        ax2.legend(fontsize=8, loc="lower right")
+    missed = [name for name, g in r.get("goals", {}).items() if not g["met"]]
+    ax2.text(0.01, 0.01, f"goals met: {len(r.get('goals', {})) - len(missed)} of {len(r.get('goals', {}))}"
+             + ("\nnot met: " + "\n  ".join(missed) if missed else ""), transform=ax2.transAxes, fontsize=7,
+             va="bottom", bbox={"facecolor": "white", "alpha": 0.85, "lw": 0})
     ax2.set_title(f"{r['experiment']}, {r['duration_s']:g} s, {r['cpus']} CPUs")
     ax2.grid(True, which="both", axis="x", alpha=0.3)
     ax2.invert_yaxis()

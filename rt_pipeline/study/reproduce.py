@@ -15,11 +15,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
 import rich.progress
 
+from rt_pipeline.errors import DesignError, EstimatorUnavailableError
 from rt_pipeline.experiment.config import ExperimentConfig, list_experiments, load_config
 from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
 from rt_pipeline.launch.lockstep import run_lockstep
@@ -28,18 +32,25 @@ from rt_pipeline.study.analysis import analyse
 from rt_pipeline.study.calibration_run import calibrate_recording
 from rt_pipeline.study.kc import resolve_kc
 
+#: the sets of Tables 5-1 and 5-2
+KC_SETS = ("exp1_set2", "exp2_set1")
+
 
 def run_one(cfg: ExperimentConfig, estimator: str, seed: int, out_dir: Path, mode: str = "lockstep",
             keep: bool = True) -> dict:
     """One recorded run of the set with ``estimator`` in the workstation and the Kc of its
-    ``camera.K_c_source`` (``study.kc``); its analysis's summary."""
+    ``camera.K_c_source`` (``study.kc``); its analysis's summary, or ``{"unavailable": why}`` for an estimator
+    that cannot be built for the set (a design that is infeasible there)."""
     cfg = dataclasses.replace(cfg, observer=dataclasses.replace(cfg.observer, estimator=estimator))
     cfg, kc = resolve_kc(cfg)
     path = out_dir / f"{cfg.experiment.id}_{estimator}_{mode}_seed{seed}.mcap"
-    if mode == "lockstep":
-        run_lockstep(cfg, seed=seed, recording=path, notices=False, kc=kc.to_dict())
-    else:
-        run_realtime(cfg, seed=seed, recording=path, status=False, kc=kc.to_dict())
+    try:
+        if mode == "lockstep":
+            run_lockstep(cfg, seed=seed, recording=path, notices=False, kc=kc.to_dict())
+        else:
+            run_realtime(cfg, seed=seed, recording=path, status=False, kc=kc.to_dict())
+    except (EstimatorUnavailableError, DesignError) as exc:  # this estimator for this set: said in its row
+        return {"unavailable": str(exc)}
     summary = analyse(read_recording(path, skip=(FRAME_TOPIC,))).summary()
     if not keep:  # a recording is about 80 MB (every frame, lossless): keep only what was asked for
         path.unlink()
@@ -77,25 +88,52 @@ def default_estimator() -> str:
 
 def reproduce(sets: list[str] | None = None, seeds: int = 5, estimators: tuple[str, ...] | None = None,
               out_dir: Path = Path("out/reproduce"), mode: str = "lockstep", duration_s: float | None = None,
-              progress: bool = True, keep_recordings: bool = False) -> str:
+              progress: bool = True, keep_recordings: bool = False, jobs: int | None = None) -> str:
     """Every set with every estimator over seeds 0 .. ``seeds`` - 1, and the Kc experiment; the markdown summary.
     ``estimators`` default to the project's default estimator, ``lmi`` and ``thesis``; the default estimator is
-    always run (the summary's headline)."""
+    always run (the summary's headline). Lockstep runs go on ``jobs`` processes at once (default: one per core;
+    each run is deterministic, so the summary does not depend on it); real-time runs one at a time."""
     sets = sets or list_experiments()
     headline = default_estimator()
     estimators = tuple(dict.fromkeys((headline, *(estimators or ("lmi", "thesis")))))
     out_dir.mkdir(parents=True, exist_ok=True)
-    jobs = [(name, est, seed) for name in sets for est in estimators for seed in range(seeds)]
+    runs = [(with_duration(load_config(name), duration_s), est, seed, out_dir, mode, keep_recordings)
+            for name in sets for est in estimators for seed in range(seeds)]
+    kc_runs = _kc_runs(estimators[0], out_dir, mode, duration_s) if "exp1_set1" in sets else []
+    for cfg, *_ in runs + kc_runs:  # one calibration run per camera, here: the workers find it cached
+        resolve_kc(cfg)
+    workers = 1 if mode != "lockstep" else max(1, min(jobs or os.cpu_count() or 1, len(runs) + len(kc_runs)))
+    with Progress(progress, len(runs) + len(kc_runs)) as bar:
+        summaries = _run_all(runs + kc_runs, workers, bar)
     results: dict[tuple[str, str], list[dict]] = {}
-    with Progress(progress, len(jobs) + (4 if "exp1_set1" in sets else 0)) as bar:
-        for name, est, seed in jobs:
-            cfg = with_duration(load_config(name), duration_s)
-            bar.describe(f"{name} {est} seed {seed}")
-            keep = keep_recordings
-            results.setdefault((name, est), []).append(run_one(cfg, est, seed, out_dir, mode, keep))
-            bar.advance()
-        kc_rows = _kc_experiment(estimators[0], out_dir, mode, duration_s, bar) if "exp1_set1" in sets else []
+    for (cfg, est, *_), summary in zip(runs, summaries, strict=False):
+        results.setdefault((cfg.experiment.id, est), []).append(summary)
+    kc_rows = _kc_rows(kc_runs, summaries[len(runs):]) if kc_runs else []
     return _markdown(sets, estimators, seeds, results, kc_rows, mode, headline)
+
+
+def _run_all(runs: list[tuple], workers: int, bar: Progress) -> list[dict]:
+    """``run_one(*run)`` for every run, in this process (``workers`` 1) or on that many processes; the summaries
+    in the order of ``runs``."""
+    label = [f"{cfg.experiment.id} {est} seed {seed}" for cfg, est, seed, *_ in runs]
+    if workers == 1:
+        out = []
+        for run, text in zip(runs, label, strict=True):
+            bar.describe(text)
+            out.append(run_one(*run))
+            bar.advance()
+        return out
+    summaries: list[dict | None] = [None] * len(runs)
+    # spawn: a fresh interpreter per worker, nothing of this process's threads (the progress bar's) inherited
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        pending = {pool.submit(run_one, *run): i for i, run in enumerate(runs)}
+        bar.describe(f"{workers} runs at a time")
+        for future in as_completed(pending):
+            i = pending[future]
+            summaries[i] = future.result()
+            bar.describe(f"{workers} runs at a time; done: {label[i]}")
+            bar.advance()
+    return summaries
 
 
 def with_duration(cfg: ExperimentConfig, duration_s: float | None) -> ExperimentConfig:
@@ -104,26 +142,28 @@ def with_duration(cfg: ExperimentConfig, duration_s: float | None) -> Experiment
     return dataclasses.replace(cfg, experiment=dataclasses.replace(cfg.experiment, duration_s=duration_s))
 
 
-def _kc_experiment(estimator: str, out_dir: Path, mode: str, duration_s: float | None, bar) -> list[tuple]:
-    """Tables 5-1 and 5-2: Exp. I set 2 and Exp. II set 1 with the configured Kc and with the re-estimated one."""
-    rows = []
-    K, residual = None, math.nan
-    for name in ("exp1_set2", "exp2_set1"):
+def _kc_runs(estimator: str, out_dir: Path, mode: str, duration_s: float | None) -> list[tuple]:
+    """Tables 5-1 and 5-2: Exp. I set 2 and Exp. II set 1 with the configured Kc and with the re-estimated one
+    (``run_one`` arguments, in that order per set)."""
+    runs = []
+    for name in KC_SETS:
         cfg = with_duration(load_config(name), duration_s)
-        bar.describe(f"{name}: calibrated vs re-estimated Kc")
-        configured = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, K_c_source="configured"))
-        before = run_one(configured, estimator, 0, out_dir / "kc_calibrated", mode, keep=False)
-        bar.advance()
-        reestimated = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, K_c_source="reestimated"))
-        _, choice = resolve_kc(reestimated)
-        K, residual = np.array(choice.K_c), choice.residual_px
-        after = run_one(reestimated, estimator, 0, out_dir / "kc_reestimated", mode, keep=False)
-        bar.advance()
+        for source, folder in (("configured", "kc_calibrated"), ("reestimated", "kc_reestimated")):
+            camera = dataclasses.replace(cfg.camera, K_c_source=source)
+            runs.append((dataclasses.replace(cfg, camera=camera), estimator, 0, out_dir / folder, mode, False))
+    return runs
+
+
+def _kc_rows(runs: list[tuple], summaries: list[dict]) -> list[tuple]:
+    """The Kc experiment's rows: ("Kc", K, residual), then per set (name, before, after, thesis without, with)."""
+    _, choice = resolve_kc(runs[1][0])
+    rows: list[tuple] = [("Kc", np.array(choice.K_c), choice.residual_px)]
+    for k in range(0, len(runs), 2):
+        cfg = runs[k][0]
         thesis = cfg.thesis
-        rows.append((name, before["rms_m"], after["rms_m"],
-                     thesis.rms_without_Kc_optimization_m if thesis else (), thesis.rms_with_Kc_optimization_m
-                     if thesis else ()))
-    rows.insert(0, ("Kc", K, residual))
+        rows.append((cfg.experiment.id, summaries[k]["rms_m"], summaries[k + 1]["rms_m"],
+                     thesis.rms_without_Kc_optimization_m if thesis else (),
+                     thesis.rms_with_Kc_optimization_m if thesis else ()))
     return rows
 
 
@@ -143,6 +183,9 @@ def _markdown(sets, estimators, seeds, results, kc_rows, mode, headline) -> str:
         for name in sets:
             rs = results.get((name, est), [])
             if not rs:
+                continue
+            if "unavailable" in rs[0]:
+                lines.append(f"| {name} | not available: {rs[0]['unavailable']} |" + " |" * 9)
                 continue
             cells = [name]
             thesis = rs[0]["thesis_rms_m"]
@@ -182,7 +225,7 @@ def _headline(sets, headline: str, seeds: int, results) -> list[str]:
     rows, at_or_below, judged = [], 0, 0
     for name in sets:
         rs = results.get((name, headline), [])
-        if not rs:
+        if not rs or "unavailable" in rs[0]:
             continue
         cells = [name]
         for axis in "xyz":

@@ -184,6 +184,12 @@ def test_reproduce_writes_the_tables_and_redoes_the_kc_experiment(tmp_path: Path
     assert "±" not in text and "seed 0 per set" in text  # one seed: no spread
     assert "Re-estimated Kc" in text and "| exp1_set2 | z |" in text and "| exp2_set1 | z |" in text
     assert "Warning" not in proc.stderr, proc.stderr
+    # the runs are deterministic: one process at a time gives the same summary as one per core (the default)
+    serial = tmp_path / "serial"
+    assert subprocess.run([sys.executable, "-m", "rt_pipeline", "reproduce", "--sets", "exp1_set1", "--seeds", "1",
+                           "--estimators", "lmi", "--duration", "4", "--out", str(serial), "--quiet", "--jobs", "1"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=600).returncode == 0
+    assert (serial / "summary.md").read_text() == text
     bad = subprocess.run([sys.executable, "-m", "rt_pipeline", "reproduce", "--sets", "nope"], cwd=ROOT,
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "unknown set" in bad.stderr and "Traceback" not in bad.stderr
