@@ -478,19 +478,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 # -- rtp run, report, replay -----------------------------------------------------------------------------
 def _finish_report(rec_path: Path, out_dir: Path, json_path: str | None, accept_degraded: bool,
                    extra: dict | None = None, prediction=None, lockstep_twin: ExperimentConfig | None = None,
-                   host_logs: Sequence[Path] = ()) -> int:
+                   host_logs: Sequence[Path] = (), memory=None) -> int:
     """Analyse the recording (merged with ``host_logs``, the other hosts' own logs), print the report and its
     verdict, write the figure (and the JSON); the exit status is the verdict's (``study.verdict.EXIT_STATUS``;
     degraded is 0 with ``accept_degraded``). ``lockstep_twin``: also run this config in lockstep with the run's
-    seed and print the real-time fidelity (``study.fidelity``), in the JSON as ``fidelity``."""
+    seed and print the real-time fidelity (``study.fidelity``), in the JSON as ``fidelity``. ``memory``: the
+    run as its file reads back (``io.recorder.MemoryRecorder``), analysed instead of reading the file."""
     # lazy (module docstring): the recording's reader and the figure
     from rt_pipeline.io.recorder import FRAME_TOPIC, merge_recordings, read_recording
     from rt_pipeline.study.analysis import analyse, report_text
     from rt_pipeline.study.figures import plot_recording
 
     try:
-        rec = merge_recordings(read_recording(rec_path, skip=(FRAME_TOPIC,)),  # the report needs no pixels
-                               *(read_recording(p, skip=(FRAME_TOPIC,)) for p in host_logs))
+        rec = memory if memory is not None else read_recording(rec_path, skip=(FRAME_TOPIC,))  # no pixels needed
+        rec = merge_recordings(rec, *(read_recording(p, skip=(FRAME_TOPIC,)) for p in host_logs))
         analysis = analyse(rec, prediction)
     except (OSError, ValueError, KeyError) as exc:
         raise UserError(f"{rec_path}: cannot analyse the recording: {exc}") from None
@@ -579,7 +580,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         started = time.perf_counter()
         print(f"{cfg.experiment.id}: lockstep run ({cfg.experiment.duration_s:g} s on a simulated clock), "
               f"estimator: {cfg.observer.estimator}", flush=True)
-        run_lockstep(cfg, seed=args.seed, recording=rec_path, estimator=estimator, kc=kc.to_dict())
+        memory = run_lockstep(cfg, seed=args.seed, recording=rec_path, estimator=estimator, kc=kc.to_dict(),
+                              in_memory=True).recording  # the report from it: the file is not read back
     else:
         from rt_pipeline.launch.realtime import run_realtime  # lazy (module docstring)
 
@@ -596,7 +598,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(f"run took {elapsed:.1f} s")
     twin = cfg if args.compare_lockstep and args.mode == "realtime" else None
     return _finish_report(rec_path, out_dir, args.json, args.accept_degraded, {"wall_time_s": elapsed}, prediction,
-                          twin)
+                          twin, memory=memory if args.mode == "lockstep" else None)
 
 
 def cmd_node(args: argparse.Namespace) -> int:

@@ -176,6 +176,41 @@ def _schema_for(cls: type) -> dict:
     return schema
 
 
+def robot_state_record(data: bytes) -> dict | None:
+    """The record of an encoded RobotState (None for anything else), built without the message object."""
+    if data[:1] != _ROBOT_STATE_TYPE:
+        return None
+    try:
+        seq, t, q, qd, position, orientation = robot_state_values(data)
+    except WireError:
+        return None  # not a valid RobotState: recorded as what it is
+    return {"seq": seq, "sample_time_ns": t, "q": q, "qd": qd, "position": position, "orientation": orientation,
+            "type": "RobotState"}
+
+
+def message_record(msg: Any) -> dict:
+    """A decoded wire message as its record: every field, and its type's name."""
+    cls = type(msg)
+    names = _FIELDS.get(cls)
+    if names is None:
+        names = _FIELDS[cls] = tuple(f.name for f in dataclasses.fields(cls))
+    record = {name: getattr(msg, name) for name in names}
+    record["type"] = cls.__name__
+    return record
+
+
+def other_record(data: bytes) -> tuple[dict, bool]:
+    """A payload that is no wire message as its record: the JSON object it is (True), or its bytes in base64
+    (``{"type": "raw", "data": ...}``, False)."""
+    try:
+        record = json.loads(data)
+        if isinstance(record, dict):
+            return record, True
+    except (ValueError, UnicodeDecodeError):
+        pass
+    return {"type": "raw", "data": base64.b64encode(data).decode()}, False
+
+
 class Recorder:
     """Append messages (encoded wire bytes) to an MCAP file; ``close()`` writes the summary."""
 
@@ -226,20 +261,14 @@ class Recorder:
         self._add_one(key, data, log_time_ns)
 
     def _add_one(self, key: str, data: bytes, log_time_ns: int) -> None:
-        if data[:1] == _ROBOT_STATE_TYPE:  # most messages: straight to the record, without the message object
-            try:
-                seq, t, q, qd, position, orientation = robot_state_values(data)
-            except WireError:
-                pass  # not a valid RobotState: the general path below records it as what it is
-            else:
-                record = {"seq": seq, "sample_time_ns": t, "q": q, "qd": qd, "position": position,
-                          "orientation": orientation, "type": "RobotState"}
-                channel = self._channels.get((key, "json")) or self._channel(key, "rtp.RobotState",
-                                                                              _schema_for(RobotState))
-                self._writer.add_message(channel, int(log_time_ns), t, self._seq[key], orjson.dumps(record))
-                self._seq[key] += 1
-                self.counts[key] += 1
-                return
+        if (record := robot_state_record(data)) is not None:  # most messages: without the message object
+            channel = self._channels.get((key, "json")) or self._channel(key, "rtp.RobotState",
+                                                                          _schema_for(RobotState))
+            self._writer.add_message(channel, int(log_time_ns), record["sample_time_ns"], self._seq[key],
+                                     orjson.dumps(record))
+            self._seq[key] += 1
+            self.counts[key] += 1
+            return
         try:
             msg = decode(data)
         except WireError:
@@ -253,12 +282,8 @@ class Recorder:
             channel, payload = self._image_channel(key), encode_image_cdr(msg, pixels)
         else:
             cls = type(msg)
-            names = _FIELDS.get(cls)
-            if names is None:
-                names = _FIELDS[cls] = tuple(f.name for f in dataclasses.fields(cls))
-            record = {name: getattr(msg, name) for name in names}
-            record["type"] = cls.__name__
-            channel, payload = self._channel(key, f"rtp.{cls.__name__}", _schema_for(cls)), orjson.dumps(record)
+            channel = self._channel(key, f"rtp.{cls.__name__}", _schema_for(cls))
+            payload = orjson.dumps(message_record(msg))
         self._writer.add_message(channel, int(log_time_ns), int(msg.sample_time_ns), self._seq[key], payload)
         self._seq[key] += 1
         self.counts[key] += 1
@@ -266,14 +291,11 @@ class Recorder:
     def _add_other(self, key: str, data: bytes, log_time_ns: int) -> None:
         """A payload that is not one of our wire messages: a JSON object (the launcher's commands) is stored as
         it is; anything else as base64 ("rtp.Raw") and counted in ``bad``. Nothing taken is left out."""
-        try:
-            record = json.loads(data)
-            if not isinstance(record, dict):
-                raise ValueError
+        record, is_json = other_record(data)
+        if is_json:
             channel = self._channel(key, "rtp.Json", {"type": "object", "title": "rtp.Json"})
-        except (ValueError, UnicodeDecodeError):
+        else:
             self.bad += 1
-            record = {"type": "raw", "data": base64.b64encode(data).decode()}
             channel = self._channel(key, "rtp.Raw", {"type": "object", "title": "rtp.Raw", "properties": {
                 "data": {"type": "string", "contentEncoding": "base64"}}})
         self._writer.add_message(channel, int(log_time_ns), int(log_time_ns), self._seq[key], orjson.dumps(record))
@@ -424,6 +446,53 @@ class RecorderProcess:
             raise RuntimeError(f"{self.path}: the recorder process exited with status {self._proc.returncode}")
         with contextlib.suppress(ValueError):
             self.bad = int(json.loads(out or b"{}").get("bad", 0))
+
+
+class MemoryRecorder:
+    """What a ``Recorder`` writes, kept in memory as ``read_recording(path, skip=(FRAME_TOPIC,))`` reads it
+    back: the same records (through the same JSON encoding, so a NaN is None and a tuple a list), frames as
+    None, the same metadata. ``recording()`` gives the ``Recording``; a run's analysis from it equals the one
+    from its file, without writing or reading 80 MB."""
+
+    def __init__(self, path: str | Path, config: dict | None = None, run: dict | None = None) -> None:
+        self.path = Path(path)
+        self.topics: dict[str, list[dict | None]] = defaultdict(list)
+        self.log_times: dict[str, list[int]] = defaultdict(list)
+        self.metadata: dict[str, dict[str, Any]] = {}
+        if config is not None:
+            self.metadata["rtp.config"] = {"json": json.dumps(config)}
+        if run is not None:
+            self.add_metadata("rtp.run", run)
+
+    def add(self, key: str, data: bytes, log_time_ns: int) -> None:
+        """One payload, as ``Recorder.add`` takes it (a batch of RobotStates is one record each)."""
+        if data[:1] == _ROBOT_STATE_TYPE and robot_states_in(data) > 1:
+            for message in split_robot_states(data):
+                self._add_one(key, message, log_time_ns)
+            return
+        self._add_one(key, data, log_time_ns)
+
+    def _add_one(self, key: str, data: bytes, log_time_ns: int) -> None:
+        self.log_times[key].append(int(log_time_ns))
+        if (state := robot_state_record(data)) is not None:  # finite numbers only: as JSON reads them back
+            self.topics[key].append(state)
+            return
+        try:
+            msg = decode(data)
+        except WireError:
+            record = other_record(data)[0]
+        else:
+            if isinstance(msg, FrameHeader):
+                self.topics[key].append(None)
+                return
+            record = message_record(msg)
+        self.topics[key].append(orjson.loads(orjson.dumps(record)))  # NaN as None, tuples as lists
+
+    def add_metadata(self, name: str, values: dict[str, Any]) -> None:
+        self.metadata[name] = {k: json.dumps(v) for k, v in values.items()}
+
+    def recording(self) -> Recording:
+        return Recording(self.path, dict(self.topics), dict(self.log_times), dict(self.metadata), True)
 
 
 def _writer_main(path: str) -> int:

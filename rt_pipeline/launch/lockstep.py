@@ -16,7 +16,7 @@ from rt_pipeline.errors import ConfigError
 from rt_pipeline.experiment.config import ExperimentConfig
 from rt_pipeline.experiment.estimators import make_estimator
 from rt_pipeline.faults.inputs import FaultyFrames, FaultyVelocities
-from rt_pipeline.io.recorder import RecorderProcess
+from rt_pipeline.io.recorder import MemoryRecorder, RecorderProcess, Recording
 from rt_pipeline.launch.devices import DEVICE_ORDER, device_module
 from rt_pipeline.nodes.inputs import BusFrames, LinkVelocities
 from rt_pipeline.nodes.truth import TruthLog
@@ -58,6 +58,7 @@ class RunResult:
     truth: TruthLog
     velocity_sent: list = field(default_factory=list)
     counters: dict = field(default_factory=dict)
+    recording: Recording | None = None  # with in_memory: the run as its file reads back, frames as None
 
 
 _PLAN_CACHE: dict = {}
@@ -65,7 +66,7 @@ _PLAN_CACHE: dict = {}
 
 def run_lockstep(cfg: ExperimentConfig, seed: int = 0, log: list | None = None, recording: Path | None = None,
                  faults: tuple[Fault, ...] = (), estimator: Estimator | None = None,
-                 notices: bool = True, kc: dict | None = None) -> RunResult:
+                 notices: bool = True, kc: dict | None = None, in_memory: bool = False) -> RunResult:
     """Every component in one process on a simulated clock: deterministic for a seed.
 
     ``notices``: the workstation's tracking lines (target found, not found) on stderr; off for studies that run
@@ -75,7 +76,9 @@ def run_lockstep(cfg: ExperimentConfig, seed: int = 0, log: list | None = None, 
     stream goes into that MCAP file (``rt_pipeline.io.recorder``). ``faults`` (default: the config's
     ``faults.schedule``): lost velocities, dropped, black or resized frames, the marker out of view; what was
     injected is in the result's counters ("injected"). ``kc``: where the config's ``camera.K_c`` came from
-    (``study.kc.KcChoice.to_dict()``), for the run's facts; None: as configured.
+    (``study.kc.KcChoice.to_dict()``), for the run's facts; None: as configured. ``in_memory``: the
+    result's ``recording`` is the run as ``read_recording(recording, skip=(FRAME_TOPIC,))`` would read it back
+    (``io.recorder.MemoryRecorder``), with or without a file.
     """
     if faults:  # the plan goes into the config, where the camera finds its scene faults as in real time
         cfg = dataclasses.replace(cfg, faults=dataclasses.replace(cfg.faults, schedule=schedule_text(tuple(faults))))
@@ -107,12 +110,22 @@ def run_lockstep(cfg: ExperimentConfig, seed: int = 0, log: list | None = None, 
     devices_end_ns = min(max(c.end_time_ns for c in components), last_frame_ns + LOCKSTEP_TAIL_NS)
     end_ns = devices_end_ns + LOCKSTEP_TAIL_NS
     components += [truth, workstation]
-    recorder = None
+    sinks = []
     if recording is not None:  # every message, logged at the simulated time it was published
-        recorder = RecorderProcess(recording, cfg.to_dict())
-        add = recorder.add
+        sinks.append(RecorderProcess(recording, cfg.to_dict()))
+    if in_memory:
+        sinks.append(MemoryRecorder(recording if recording is not None else f"{cfg.experiment.id}_lockstep (memory)",
+                                    cfg.to_dict()))
+    if sinks:
+        adds = [sink.add for sink in sinks]
         now = clock.now_ns
-        bus.tap = lambda key, data: add(key, data, now())
+
+        def tap(key: str, data: bytes) -> None:
+            t = now()
+            for add in adds:
+                add(key, data, t)
+
+        bus.tap = tap
     clock.sleep_until(EPOCH_NS + min(c.start_time_ns for c in components[:len(DEVICE_ORDER)]))
     runtime = LockstepRuntime([_GatedComponent(c, EPOCH_NS, devices_end_ns if i < len(DEVICE_ORDER) else None)
                                for i, c in enumerate(components)], clock)
@@ -133,12 +146,16 @@ def run_lockstep(cfg: ExperimentConfig, seed: int = 0, log: list | None = None, 
                 "decoder": decoder.counters(), "workstation": workstation.counters.books()}
     if faults:
         counters["injected"] = {**frames.injected, **velocities.injected}
-    if recorder is not None:
-        recorder.add_metadata("rtp.run", {"mode": "lockstep", "seed": seed, "estimator": cfg.observer.estimator,
-                                          "t0_ns": EPOCH_NS, "counters": counters, "loops": {},
-                                          "kc": kc})
-        recorder.close()
-    return RunResult(cfg, "lockstep", seed, workstation, truth, sent, counters)
+    facts = {"mode": "lockstep", "seed": seed, "estimator": cfg.observer.estimator, "t0_ns": EPOCH_NS,
+             "counters": counters, "loops": {}, "kc": kc}
+    memory = None
+    for sink in sinks:
+        sink.add_metadata("rtp.run", facts)
+        if isinstance(sink, MemoryRecorder):
+            memory = sink.recording()
+        else:
+            sink.close()
+    return RunResult(cfg, "lockstep", seed, workstation, truth, sent, counters, memory)
 
 
 class _GatedComponent:

@@ -45,15 +45,17 @@ def run_one(cfg: ExperimentConfig, estimator: str, seed: int, out_dir: Path, mod
     cfg, kc = resolve_kc(cfg)
     path = out_dir / f"{cfg.experiment.id}_{estimator}_{mode}_seed{seed}.mcap"
     try:
-        if mode == "lockstep":
-            run_lockstep(cfg, seed=seed, recording=path, notices=False, kc=kc.to_dict())
+        if mode == "lockstep":  # analysed from memory; a file (about 80 MB, every frame) only when it is kept
+            rec = run_lockstep(cfg, seed=seed, recording=path if keep else None, notices=False, kc=kc.to_dict(),
+                               in_memory=True).recording
         else:
             run_realtime(cfg, seed=seed, recording=path, status=False, kc=kc.to_dict())
+            rec = read_recording(path, skip=(FRAME_TOPIC,))
     except (EstimatorUnavailableError, DesignError) as exc:  # this estimator for this set: said in its row
         return {"unavailable": str(exc)}
-    summary = analyse(read_recording(path, skip=(FRAME_TOPIC,))).summary()
-    if not keep:  # a recording is about 80 MB (every frame, lossless): keep only what was asked for
-        path.unlink()
+    summary = analyse(rec).summary()
+    if not keep:
+        path.unlink(missing_ok=True)
         summary["recording"] = None
     return summary
 

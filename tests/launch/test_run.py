@@ -229,3 +229,20 @@ def test_the_status_line_ends_with_a_newline_in_a_log(capsys):
     print("run took 1.0 s")
     err = capsys.readouterr().err
     assert "frames 3 | estimates 2" in err and err.endswith("\n")
+
+
+def test_a_lockstep_runs_analysis_from_memory_equals_the_one_from_its_file(tmp_path: Path) -> None:
+    """rtp run and rtp reproduce analyse a lockstep run from memory (io.recorder.MemoryRecorder): the same
+    numbers, verdict and counts as from its file read back, also with held frames, lost ones and a NaN pixel."""
+    cfg = short("exp2_set1", 5.0)
+    cfg = dataclasses.replace(cfg, faults=dataclasses.replace(
+        cfg.faults, schedule="velocity_dropout 2 2.5; marker_out_of_view 3 3.3"))
+    path = tmp_path / "run.mcap"
+    result = run_lockstep(cfg, seed=4, recording=path, notices=False, in_memory=True)
+    from_memory = analyse(result.recording).summary()
+    from_file = analyse(read_recording(path, skip=(FRAME_TOPIC,))).summary()
+    assert from_memory.pop("recording") == from_file.pop("recording") == str(path)
+    assert from_memory["degraded_frames"]["held"] > 0 and from_memory["frames"]["lost"] > 0
+    assert json.dumps(from_memory, sort_keys=True, default=str) == json.dumps(from_file, sort_keys=True, default=str)
+    without_file = run_lockstep(cfg, seed=4, notices=False, in_memory=True).recording
+    assert analyse(without_file).summary()["rms_m"] == from_file["rms_m"]
