@@ -37,7 +37,7 @@ import sys
 import threading
 import time
 from collections import defaultdict
-from collections.abc import Collection, Iterator
+from collections.abc import Collection, Iterable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO
 
@@ -176,6 +176,13 @@ def _schema_for(cls: type) -> dict:
     return schema
 
 
+def single_messages(data: bytes) -> Iterable[bytes]:
+    """The messages of a payload: each RobotState of a batch, else the payload itself."""
+    if data[:1] == _ROBOT_STATE_TYPE and robot_states_in(data) > 1:
+        return split_robot_states(data)
+    return (data,)
+
+
 def robot_state_record(data: bytes) -> dict | None:
     """The record of an encoded RobotState (None for anything else), built without the message object."""
     if data[:1] != _ROBOT_STATE_TYPE:
@@ -254,11 +261,8 @@ class Recorder:
     def add(self, key: str, data: bytes, log_time_ns: int) -> None:
         """Record one payload received at ``log_time_ns``: an encoded message, or a batch of RobotStates (each
         recorded as its own message); undecodable bytes are counted, not fatal."""
-        if data[:1] == _ROBOT_STATE_TYPE and robot_states_in(data) > 1:
-            for message in split_robot_states(data):
-                self._add_one(key, message, log_time_ns)
-            return
-        self._add_one(key, data, log_time_ns)
+        for message in single_messages(data):
+            self._add_one(key, message, log_time_ns)
 
     def _add_one(self, key: str, data: bytes, log_time_ns: int) -> None:
         if (record := robot_state_record(data)) is not None:  # most messages: without the message object
@@ -466,11 +470,8 @@ class MemoryRecorder:
 
     def add(self, key: str, data: bytes, log_time_ns: int) -> None:
         """One payload, as ``Recorder.add`` takes it (a batch of RobotStates is one record each)."""
-        if data[:1] == _ROBOT_STATE_TYPE and robot_states_in(data) > 1:
-            for message in split_robot_states(data):
-                self._add_one(key, message, log_time_ns)
-            return
-        self._add_one(key, data, log_time_ns)
+        for message in single_messages(data):
+            self._add_one(key, message, log_time_ns)
 
     def _add_one(self, key: str, data: bytes, log_time_ns: int) -> None:
         self.log_times[key].append(int(log_time_ns))
