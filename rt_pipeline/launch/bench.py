@@ -30,6 +30,7 @@ import dataclasses
 import os
 import subprocess
 import sys
+import textwrap
 import threading
 import time
 import tty
@@ -605,10 +606,10 @@ def plot(result: BenchResult, path: Path) -> Path:
     if ax2.get_legend_handles_labels()[0]:
         ax2.legend(fontsize=8, loc="lower right")
     missed = [name for name, g in r.get("goals", {}).items() if not g["met"]]
-    ax2.text(0.01, 0.01, f"goals met: {len(r.get('goals', {})) - len(missed)} of {len(r.get('goals', {}))}"
-             + ("\nnot met: " + "\n  ".join(missed) if missed else ""), transform=ax2.transAxes, fontsize=7,
-             va="bottom", bbox={"facecolor": "white", "alpha": 0.85, "lw": 0})
-    ax2.set_title(f"{r['experiment']}, {r['duration_s']:g} s, {r['cpus']} CPUs")
+    met = f"goals met: {len(r.get('goals', {})) - len(missed)} of {len(r.get('goals', {}))}"
+    not_met = textwrap.fill("not met: " + ", ".join(missed), 100) if missed else ""
+    ax2.set_title(f"{r['experiment']}, {r['duration_s']:g} s, {r['cpus']} CPUs; {met}\n{not_met}".rstrip(),
+                  fontsize=9)
     ax2.grid(True, which="both", axis="x", alpha=0.3)
     ax2.invert_yaxis()
     fig.tight_layout()
