@@ -49,6 +49,7 @@ from mcap.stream_reader import StreamReader
 
 from rt_pipeline.errors import RecordingError, WireError
 from rt_pipeline.io.files import NotRegularFileError, open_regular
+from rt_pipeline.io.foxglove import SCHEMAS, FoxgloveViews
 from rt_pipeline.io.mcap_writer import MAGIC as MCAP_MAGIC
 from rt_pipeline.io.mcap_writer import McapWriter
 from rt_pipeline.wire.messages import (
@@ -229,6 +230,7 @@ class Recorder:
         self._schemas: dict[str, int] = {}
         self._channels: dict[tuple[str, str], int] = {}
         self._seq: dict[str, int] = defaultdict(int)
+        self._views = FoxgloveViews()
         self.counts: dict[str, int] = defaultdict(int)
         self.bad = 0
         self.closed = False
@@ -272,6 +274,7 @@ class Recorder:
                                      orjson.dumps(record))
             self._seq[key] += 1
             self.counts[key] += 1
+            self._add_view(key, record, log_time_ns)
             return
         try:
             msg = decode(data)
@@ -287,10 +290,24 @@ class Recorder:
         else:
             cls = type(msg)
             channel = self._channel(key, f"rtp.{cls.__name__}", _schema_for(cls))
-            payload = orjson.dumps(message_record(msg))
+            record = message_record(msg)
+            payload = orjson.dumps(record)
+            self._add_view(key, record, log_time_ns)
         self._writer.add_message(channel, int(log_time_ns), int(msg.sample_time_ns), self._seq[key], payload)
         self._seq[key] += 1
         self.counts[key] += 1
+
+    def _add_view(self, key: str, record: dict, log_time_ns: int) -> None:
+        """The record's Foxglove view (``io.foxglove``), if it has one: its own topic, not counted in ``counts``
+        (what was taken)."""
+        if (view := self._views.view(key, record)) is None:
+            return
+        topic, message = view
+        channel = self._channel(topic, SCHEMAS[topic]["title"], SCHEMAS[topic])
+        stamp = message["timestamp"]
+        self._writer.add_message(channel, int(log_time_ns), stamp["sec"] * 1_000_000_000 + stamp["nsec"],
+                                 self._seq[topic], orjson.dumps(message))
+        self._seq[topic] += 1
 
     def _add_other(self, key: str, data: bytes, log_time_ns: int) -> None:
         """A payload that is not one of our wire messages: a JSON object (the launcher's commands) is stored as
