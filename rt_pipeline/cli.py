@@ -556,10 +556,29 @@ def _resolved_kc(cfg: ExperimentConfig):
     return cfg, kc
 
 
+def _live_view(address: str | None):
+    """The Foxglove live view of ``--live HOST:PORT`` (None without it), its address said in one line."""
+    if address is None:
+        return None
+    from rt_pipeline.io.live import LiveView, parse_address  # lazy (module docstring): foxglove-sdk
+
+    live = LiveView(*parse_address(address))
+    print(f"rtp run: live view at {live.url} (Foxglove: Open connection, Foxglove WebSocket): /tf, /estimate, "
+          "/camera/image", file=sys.stderr, flush=True)
+    return live
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from rt_pipeline.experiment.tracking import check_tracker  # lazy (module docstring)
 
     cfg = _with_estimator(_with_duration(load_config(args.config), args.duration), args.estimator)
+    if args.live is not None:
+        if args.mode != "realtime":
+            raise UserError("--live serves a real-time run (--mode realtime); a lockstep run's recording opens in "
+                            "Foxglove as a file")
+        from rt_pipeline.io.live import parse_address  # lazy (module docstring)
+
+        parse_address(args.live)  # a bad address: one line before anything starts
     if args.listen or args.remote:
         if args.mode != "realtime":
             raise UserError("--listen and --remote are for a real-time run (--mode realtime)")
@@ -586,14 +605,18 @@ def cmd_run(args: argparse.Namespace) -> int:
         from rt_pipeline.launch.realtime import run_realtime  # lazy (module docstring)
 
         _check_camera_source(cfg)
+        live = _live_view(args.live)
         started = time.perf_counter()
         try:
-            run_realtime(cfg, seed=args.seed, recording=rec_path, status=not args.quiet, kc=kc.to_dict())
+            run_realtime(cfg, seed=args.seed, recording=rec_path, status=not args.quiet, kc=kc.to_dict(), live=live)
         except LaunchError as exc:
             print(f"rtp run: {exc}", file=sys.stderr)
             if rec_path.exists():
                 print(f"rtp run: the recording so far is kept: {rec_path}", file=sys.stderr)
             return EXIT_FAILED
+        finally:
+            if live is not None:
+                live.close()
     elapsed = time.perf_counter() - started
     print(f"run took {elapsed:.1f} s")
     twin = cfg if args.compare_lockstep and args.mode == "realtime" else None
@@ -860,6 +883,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--remote", metavar="DEVICES", type=_device_names, default=(),
                    help="devices that run on other hosts (rtp node) and join through --listen, e.g. puma,two_link; "
                         "the run waits for them (needs a secured bus.security)")
+    p.add_argument("--live", metavar="HOST:PORT", nargs="?", const="127.0.0.1:8765", default=None,
+                   help="serve the running experiment to Foxglove over its WebSocket protocol (default address "
+                        "127.0.0.1:8765; port 0: any free one); a real-time run only")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("node", help="one emulated device on this host, joining a run hosted elsewhere "

@@ -282,7 +282,7 @@ def with_remote_devices(cfg: ExperimentConfig, listen: str | None, remote: tuple
 
 def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = None,
                  status: bool = True, ready_timeout_s: float = 60.0, lead_s: float = 0.5,
-                 on_bus=None, kc: dict | None = None) -> dict:
+                 on_bus=None, kc: dict | None = None, live=None) -> dict:
     """Make the pty pair and the zenoh hub, start the four processes, wait until each reports READY, start them
     on a common t0, record every stream, and shut everything down on completion, on Ctrl-C or when a process
     dies (LaunchError naming it; the recording so far is kept and readable).
@@ -290,7 +290,9 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
     ``on_bus(bus, hub)`` (optional) is called once the launcher's session is up, before the processes start
     (``rtp bench`` attaches its probes there). The result holds the recording's path, the loops' health, the
     workstation's counters and, per process, the statistics it printed when its loop ended. ``kc``: where the
-    config's ``camera.K_c`` came from (``study.kc.KcChoice.to_dict()``), for the run's facts; None: as configured."""
+    config's ``camera.K_c`` came from (``study.kc.KcChoice.to_dict()``), for the run's facts; None: as configured.
+    ``live`` (an ``io.live.LiveView``): every payload recorded is also offered to it (a Foxglove live view);
+    what it sent and dropped goes into the run's facts (``live``)."""
     recording = Path(recording) if recording is not None else Path("out") / f"{cfg.experiment.id}_realtime.mcap"
     run_dir = recording.with_suffix("")
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -345,7 +347,10 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
     def take(sample) -> None:
         key = str(sample.key_expr)
         if key.startswith(ours):
-            recorder.add(key, sample.payload.to_bytes(), time.monotonic_ns())
+            data = sample.payload.to_bytes()
+            recorder.add(key, data, time.monotonic_ns())
+            if live is not None:
+                live.offer(key, data)
         elif len(refused_keys) < 64 or key in refused_keys:  # a flood of made-up keys is counted, not listed
             refused_keys[key] = refused_keys.get(key, 0) + 1
 
@@ -510,7 +515,9 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
                      nice=cfg.realtime.nice if weight.active else 0,
                      cpu=cpu.report(), t0_ns=locals().get("t0", 0), loops=loops, counters=counters,
                      failure=str(failure) if failure else "", faults=faults,
-                     refused=_refused(process_stats, refused_keys), clocks=dict(clocks.estimates), ended=True)
+                     refused=_refused(process_stats, refused_keys), clocks=dict(clocks.estimates), ended=True,
+                     **({"live": {"url": live.url, "sent": dict(live.sent), "dropped": live.dropped}}
+                        if live is not None else {}))
         failure = _finish_recording(recorder, facts, run_dir, failure)
         bus.close()
         latency.close()
