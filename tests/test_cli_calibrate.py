@@ -23,7 +23,7 @@ from rt_pipeline import cli
 from rt_pipeline.experiment.config import load_config
 from rt_pipeline.io.recorder import FRAME_TOPIC, Recorder, read_recording
 from rt_pipeline.launch.lockstep import EPOCH_NS, run_lockstep
-from rt_pipeline.study.reproduce import recovered_kc
+from rt_pipeline.study.calibration_run import calibrate_recording
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import Estimate, decode
 
@@ -131,9 +131,10 @@ def test_encoder_points_are_the_default_and_the_fit_rtp_reproduce_makes(run, cap
     assert code == 0, err
     report = json.loads(out_json.read_text())
     assert report["points"] == "encoders" and "encoders' forward kinematics" in out
-    K_reproduce, residual = recovered_kc(run["path"])  # what `rtp reproduce` re-estimates Kc with
-    assert np.allclose(report["K_c"], K_reproduce, rtol=1e-12, atol=0) and math.isclose(
-        report["residual_rms_px"], residual, rel_tol=1e-9)
+    # the fit study.kc gives every run its Kc with (camera.K_c_source = reestimated)
+    fit, _ = calibrate_recording(read_recording(run["path"], skip=(FRAME_TOPIC,)), points="encoders")
+    assert np.allclose(report["K_c"], fit.K_c, rtol=1e-12, atol=0) and math.isclose(
+        report["residual_rms_px"], fit.residual_rms_px, rel_tol=1e-9)
     # the lab's points carry the camera mount's error, which the fit absorbs (measured: f +6.9, cy +4.2 px)
     assert not within(np.array(report["K_c"]), np.array(report["K_c_true"]))
 

@@ -4,7 +4,7 @@ run's streams, for Foxglove's "Open connection" (``rtp run --live``; docs/WIRE.m
 Channels (Foxglove's own schemas, protobuf-encoded by the SDK):
 
 - ``/tf`` (``foxglove.FrameTransform``): ``world`` -> ``camera`` and ``world`` -> ``target`` from the robots'
-  ``state`` streams, at most 30 a second each (``io.foxglove``);
+  ``state`` streams, at most 30 a second each (thinned in ``offer``);
 - ``/estimate`` (``foxglove.PoseInFrame``): the workstation's estimate of the target in the ``camera`` frame, every
   frame with a finite estimate;
 - ``/camera/image`` (``foxglove.RawImage``, ``mono8``): every camera frame.
@@ -22,7 +22,7 @@ import threading
 import time
 
 from rt_pipeline.errors import UserError, WireError
-from rt_pipeline.io.foxglove import CAMERA, ESTIMATE_SOURCE, FRAME_SOURCES, TARGET, WORLD, FoxgloveViews
+from rt_pipeline.io.foxglove import CAMERA, ESTIMATE_SOURCE, FRAME_SOURCES, WORLD
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import (
     Estimate,
@@ -64,7 +64,6 @@ class LiveView:
         self._tf = FrameTransformChannel("/tf", context=self._context)
         self._estimate = PoseInFrameChannel("/estimate", context=self._context)
         self._image = RawImageChannel("/camera/image", context=self._context)
-        self._views = FoxgloveViews()
         self._queue: queue.Queue[tuple[str, bytes] | None] = queue.Queue(QUEUE_SIZE)
         self._next_state_ns: dict[str, int] = {}
         self.dropped = 0
@@ -108,12 +107,9 @@ class LiveView:
         if key in FRAME_SOURCES:
             last = split_robot_states(data)[-1] if robot_states_in(data) > 1 else data  # a batch: its newest
             _seq, t, _q, _qd, position, orientation = robot_state_values(last)
-            record = {"sample_time_ns": t, "position": position, "orientation": orientation}
-            if self._views.view(key, record) is None:
-                return
             w, x, y, z = orientation
             self._tf.log(m.FrameTransform(timestamp=_stamp(m, t), parent_frame_id=WORLD,
-                                          child_frame_id=CAMERA if FRAME_SOURCES[key] == CAMERA else TARGET,
+                                          child_frame_id=FRAME_SOURCES[key],
                                           translation=m.Vector3(x=position[0], y=position[1], z=position[2]),
                                           rotation=m.Quaternion(x=x, y=y, z=z, w=w)), log_time=t)
             self.sent["tf"] += 1

@@ -33,18 +33,13 @@ from pathlib import Path
 
 from rt_pipeline.errors import UserError
 from rt_pipeline.experiment.config import ExperimentConfig, load_config
-from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
 from rt_pipeline.launch.lockstep import run_lockstep
 from rt_pipeline.study.analysis import kc_text
 from rt_pipeline.study.calibration_run import calibrate_recording, emulated_camera
 
-#: where the workstation's Kc comes from (``camera.K_c_source``)
-KC_SOURCES = ("reestimated", "configured")
 #: the thesis's calibration data: Set 1 of Experiment I (Section 5.1), at this seed
 CALIBRATION_SET = "exp1_set1"
 CALIBRATION_SEED = 0
-#: the hardware a calibration run takes from the run's config
-HARDWARE_SECTIONS = ("camera", "lab", "tracker")
 CACHE_ENV = "RTP_CACHE_DIR"
 _CODE_ROOTS = (Path(__file__).resolve().parents[1], Path(__file__).resolve().parents[2] / "hw_emulators")
 _MEMO: dict[str, KcChoice] = {}
@@ -131,15 +126,14 @@ def resolve_kc(cfg: ExperimentConfig, announce: Callable[[str], None] | None = N
 
 
 def _calibrate(calibration: ExperimentConfig) -> KcChoice:
-    with tempfile.TemporaryDirectory(prefix="rtp_kc_") as tmp:
-        path = Path(tmp) / "calibration.mcap"
-        try:
-            run_lockstep(calibration, seed=CALIBRATION_SEED, recording=path, notices=False)
-            result, found = calibrate_recording(read_recording(path, skip=(FRAME_TOPIC,)), points="encoders")
-        except UserError as exc:
-            raise UserError(f"camera.K_c_source = reestimated: the calibration run ({CALIBRATION_SET} with this "
-                            f"config's camera, lab and tracker) gave no Kc: {exc}; set camera.K_c_source = "
-                            "\"configured\" to use camera.K_c") from None
+    """The calibration run, analysed from memory (no file), and the fit of Eq. 2-15 to its encoders."""
+    try:
+        rec = run_lockstep(calibration, seed=CALIBRATION_SEED, notices=False, in_memory=True).recording
+        result, found = calibrate_recording(rec, points="encoders")
+    except UserError as exc:
+        raise UserError(f"camera.K_c_source = reestimated: the calibration run ({CALIBRATION_SET} with this "
+                        f"config's camera, lab and tracker) gave no Kc: {exc}; set camera.K_c_source = "
+                        "\"configured\" to use camera.K_c") from None
     K = tuple(tuple(float(v) for v in row) for row in result.K_c)
     where = f"a calibration run ({CALIBRATION_SET}, seed {CALIBRATION_SEED}, {found.tracked} tracked frames)"
     return KcChoice("reestimated", K, float(result.residual_rms_px), int(result.n), where)

@@ -29,7 +29,6 @@ from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
 from rt_pipeline.launch.lockstep import run_lockstep
 from rt_pipeline.launch.realtime import run_realtime
 from rt_pipeline.study.analysis import analyse
-from rt_pipeline.study.calibration_run import calibrate_recording
 from rt_pipeline.study.kc import resolve_kc
 
 #: the sets of Tables 5-1 and 5-2
@@ -58,14 +57,6 @@ def run_one(cfg: ExperimentConfig, estimator: str, seed: int, out_dir: Path, mod
         path.unlink(missing_ok=True)
         summary["recording"] = None
     return summary
-
-
-def recovered_kc(recording: Path) -> tuple[np.ndarray, float]:
-    """Kc by Eq. 2-15 from a static-point recording: the target from the encoders' forward kinematics
-    (normalised) against the tracked pixels (``study.calibration_run``, what ``rtp calibrate --from-recording``
-    runs)."""
-    result, _ = calibrate_recording(read_recording(recording, skip=(FRAME_TOPIC,)), points="encoders")
-    return result.K_c, result.residual_rms_px
 
 
 def _mean_spread(values: list[float]) -> tuple[float, float]:
