@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
+from hw_emulators.control.station import MAX_HELD_STEPS
 from hw_emulators.devices.transport import DeviceSession
 from rt_pipeline.rt.clock import RealClock
 from rt_pipeline.rt.handshake import CONTROL_KEY, ControlChannel, control_key, wait_for_start
@@ -176,6 +177,39 @@ def run_realtime(component: DeviceComponent, session, fifo_priority: int | None 
                             outbox_dropped=(outbox.dropped + unsent) if outbox is not None else 0),
           file=sys.stderr, flush=True)
     return 0
+
+
+class LateTicks:
+    """The control ticks a robot runs when its loop wakes at t_ns (``realtime.late_ticks``).
+
+    ``replay``: first the periods the loop missed since its last tick, each at the time it was due, then t_ns,
+    so that the simulated arm and its 1 kHz streams are functions of the experiment time alone, however late the
+    host woke the loop (the controller ran late, the plant did not notice); ``hold``: t_ns alone, and the station
+    holds the last torque through the missed periods, as a drive's DAC does, so the arm's path depends on the
+    host's timing. A stall of ``MAX_HELD_STEPS`` periods or more is a fault either way: the periods are held."""
+
+    def __init__(self, mode: str, period_ns: int) -> None:
+        if mode not in ("replay", "hold"):
+            raise ValueError(f"realtime.late_ticks must be 'replay' or 'hold', got {mode!r}")
+        self.replay = mode == "replay"
+        self.period_ns = period_ns
+        self.last_ns: int | None = None
+        self.replayed = 0  # missed periods run late (replay)
+
+    @classmethod
+    def from_config(cls, config: Mapping, period_ns: int) -> LateTicks:
+        return cls(str(config.get("realtime", {}).get("late_ticks", "replay")), period_ns)
+
+    def due(self, t_ns: int) -> range:
+        """The tick times to run now, oldest first, ending with t_ns."""
+        first = t_ns
+        if self.replay and self.last_ns is not None:
+            missed = (t_ns - self.last_ns) // self.period_ns - 1
+            if 0 < missed < MAX_HELD_STEPS:
+                first = t_ns - missed * self.period_ns
+                self.replayed += missed
+        self.last_ns = t_ns
+        return range(first, t_ns + 1, self.period_ns)
 
 
 @dataclass(frozen=True)

@@ -5,9 +5,11 @@ the nominal mount) and ``rtp/puma/truth`` (the plant's joints and the real camer
 what the camera renders from), in batches of ``bus.state_batch`` ticks sent at once when a camera exposure
 ends (``state_batch``). At 30 Hz it sends the camera twist (v_c, omega in the camera frame, from the
 measured joints: exactly what the lab sent) over the serial link and on ``rtp/puma/velocity``, and the true
-twist of the real camera on ``rtp/puma/true_velocity`` (ground truth for the velocity error of a run). After
-missed periods the 30 Hz samples go on from the next one due: the ones whose time passed are skipped and
-counted (``velocity_skipped``), never sent as a burst.
+twist of the real camera on ``rtp/puma/true_velocity`` (ground truth for the velocity error of a run). Periods
+the loop missed are run late, at the next tick, with the times they were due (``realtime.late_ticks =
+"replay"``, ``LateTicks``), their 30 Hz samples included; where they are not (``hold``, or a stall of 50 ms or
+more), the 30 Hz samples go on from the next one due: the ones whose time passed are skipped and counted
+(``velocity_skipped``), never sent as a burst.
 
     python -m hw_emulators.devices.puma --config RESOLVED.json --connect tcp/127.0.0.1:PORT --serial URL
 """
@@ -20,6 +22,7 @@ from hw_emulators.control.camera_motion import plan_camera_motion
 from hw_emulators.control.puma_station import PumaStation, PumaStationConfig
 from hw_emulators.devices.common import (
     HostOptions,
+    LateTicks,
     device_arguments,
     fifo_priority,
     join_bus,
@@ -79,6 +82,7 @@ class PumaDevice:
         self._velocity_period_ns = round(1e9 / VELOCITY_RATE_HZ)
         # 30 Hz on the experiment clock: samples at k * period, the first at or after the start
         self._next_velocity_ns = -(-self.start_time_ns // self._velocity_period_ns) * self._velocity_period_ns
+        self.late_ticks = LateTicks.from_config(config, self.period_ns)
         self.seq = 0
         self.velocity_seq = 0
         self.velocity_skipped = 0  # 30 Hz samples whose time passed during missed periods
@@ -92,7 +96,12 @@ class PumaDevice:
             self.station.begin_controlled_stop(t_ns / 1e9)
 
     def step(self, t_ns: int) -> None:
-        """One tick at experiment time t_ns; messages carry the sender's clock, epoch_ns + t_ns."""
+        """The loop's tick at experiment time t_ns, after the periods it missed where they are replayed
+        (``LateTicks``); messages carry the sender's clock, epoch_ns + t_ns."""
+        for t in self.late_ticks.due(t_ns):
+            self._tick(t)
+
+    def _tick(self, t_ns: int) -> None:
         station = self.station
         station.update(t_ns / 1e9)
         stamp = self.epoch_ns + t_ns
@@ -117,9 +126,10 @@ class PumaDevice:
         self.states.flush()
 
     def stats(self) -> dict:
-        """For the final statistics line: velocity samples skipped, frames the paced serial sender dropped
-        (its queue full) and its write errors."""
-        return {"velocity_skipped": self.velocity_skipped, "serial_dropped": getattr(self.serial, "dropped", 0),
+        """For the final statistics line: velocity samples skipped, missed periods run late, frames the paced
+        serial sender dropped (its queue full) and its write errors."""
+        return {"velocity_skipped": self.velocity_skipped, "replayed_ticks": self.late_ticks.replayed,
+                "serial_dropped": getattr(self.serial, "dropped", 0),
                 "serial_write_errors": getattr(self.serial, "write_errors", 0)}
 
 

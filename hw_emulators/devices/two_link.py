@@ -16,6 +16,7 @@ from collections.abc import Mapping
 from hw_emulators.control.two_link_station import TwoLinkStation, TwoLinkStationConfig
 from hw_emulators.devices.common import (
     HostOptions,
+    LateTicks,
     device_arguments,
     fifo_priority,
     join_bus,
@@ -49,6 +50,7 @@ class TwoLinkDevice:
         # in batches (bus.state_batch), each flushed at once when a camera exposure ends
         self.states = StateBatcher.from_config(
             (bus.publisher(keys.TWO_LINK_STATE), bus.publisher(keys.TWO_LINK_TRUTH)), config)
+        self.late_ticks = LateTicks.from_config(config, self.period_ns)
         self.seq = 0
         self.epoch_ns = 0  # the sender's clock at the experiment's t = 0 (set by the runtime)
 
@@ -58,6 +60,12 @@ class TwoLinkDevice:
             self.station.begin_controlled_stop(t_ns / 1e9)
 
     def step(self, t_ns: int) -> None:
+        """The loop's tick at experiment time t_ns, after the periods it missed where they are replayed
+        (``LateTicks``)."""
+        for t in self.late_ticks.due(t_ns):
+            self._tick(t)
+
+    def _tick(self, t_ns: int) -> None:
         stamp = self.epoch_ns + t_ns
         st = self.station
         if st is None:
@@ -74,6 +82,10 @@ class TwoLinkDevice:
     def flush(self) -> None:
         """The loop has ended: send the state and truth samples still held in a batch."""
         self.states.flush()
+
+    def stats(self) -> dict:
+        """For the final statistics line: the missed periods run late (``LateTicks``)."""
+        return {"replayed_ticks": self.late_ticks.replayed}
 
 
 def lockstep_component(config: Mapping, bus, serial_link=None, seed: int = 0, cache: dict | None = None

@@ -232,6 +232,12 @@ class RealtimeConfig:
     cpu_latency_us: int = _f(0, lo=-1, hi=10_000_000, doc="PM QoS CPU wake-up latency requested for the run "
                              "(/dev/cpu_dma_latency, as cyclictest does; 0: the shallowest idle state; -1: none)")
     lock_memory: bool = _f(True, doc="mlockall in the robots' processes: no page fault inside a 1 kHz loop")
+    late_ticks: str = _f("replay", choices=("replay", "hold"),
+                         doc="control periods a robot's loop missed: replay runs them late, at the next tick, at "
+                             "the times they were due (the simulated arm then depends on the experiment time "
+                             "alone: runs of one seed agree); hold keeps the last torque through them, as a "
+                             "drive does (the arm's path then depends on the host's timing); a stall of 50 ms "
+                             "or more is held either way")
     opencv_threads: int = _f(1, lo=0, hi=64, doc="OpenCV's worker threads in the camera and workstation processes "
                              "(0: OpenCV's default, one per core; its idle workers spin, and on two cores a second "
                              "one costs more CPU than it saves time)")

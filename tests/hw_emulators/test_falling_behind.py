@@ -1,5 +1,6 @@
 """A device that falls behind drops what it missed and counts it: the camera renders the newest frame that is
-ready and drops the older ones, the PUMA's 30 Hz velocity samples go on from the next one due. No wall clock:
+ready and drops the older ones, the PUMA's 30 Hz velocity samples go on from the next one due; a robot that
+missed a few control periods runs them late (``realtime.late_ticks``). No wall clock:
 the components are stepped at chosen experiment times on the in-memory bus."""
 
 from __future__ import annotations
@@ -9,13 +10,14 @@ import itertools
 import pytest
 
 from hw_emulators.devices.camera import MAX_BACKLOG_FRAMES, CameraDevice
-from hw_emulators.devices.common import device_stats_line, missed_count
+from hw_emulators.devices.common import LateTicks, device_stats_line, missed_count
 from hw_emulators.devices.puma import PumaDevice
+from hw_emulators.devices.two_link import TwoLinkDevice
 from rt_pipeline.experiment.config import load_config
 from rt_pipeline.rt.lockstep import MemoryBus
 from rt_pipeline.rt.stats import LoopStats
 from rt_pipeline.wire import keys
-from rt_pipeline.wire.messages import decode_frame, encode_robot_state
+from rt_pipeline.wire.messages import decode, decode_frame, encode_robot_state, split_robot_states
 
 MS = 1_000_000
 
@@ -129,3 +131,61 @@ def test_after_missed_periods_the_puma_skips_the_velocity_samples_it_missed():
     assert puma.velocity_skipped == 2  # the slots that passed in the gap (the one due last goes out at once)
     assert len(slots) + puma.velocity_skipped == slots[-1] + 1  # every slot sent or counted
     assert puma.stats()["velocity_skipped"] == 2
+
+
+def _robot(kind: str, late_ticks: str):
+    cfg = load_config("exp2_set1").to_dict()  # a moving target: both arms follow a trajectory
+    cfg["realtime"]["late_ticks"] = late_ticks
+    bus = MemoryBus()
+    truth = bus.subscribe_fifo(keys.PUMA_TRUTH if kind == "puma" else keys.TWO_LINK_TRUTH, 1 << 16)
+    device = PumaDevice(cfg, bus, _Serial()) if kind == "puma" else TwoLinkDevice(cfg, bus)
+    return device, truth
+
+
+def _run(device, skipped: set[int]) -> None:
+    for k in range(600):
+        if k not in skipped:
+            device.step(device.start_time_ns + k * MS)
+    device.flush()
+
+
+def _truth_samples(truth) -> list[tuple]:
+    out = []
+    while (sample := truth.try_recv()) is not None:
+        states = map(decode, split_robot_states(sample.payload.to_bytes()))
+        out += [(s.seq, s.sample_time_ns, s.q, s.qd) for s in states]
+    return out
+
+
+MISSED = {100, 101, 102, 250, 400, *range(450, 470)}  # single late wake-ups and a 20 ms stall
+
+
+@pytest.mark.parametrize("kind", ["puma", "two_link"])
+def test_replayed_late_ticks_make_the_arm_a_function_of_time_alone(kind: str) -> None:
+    """realtime.late_ticks = "replay": a loop that missed periods runs them at its next tick, so its streams and
+    its plant are those of a loop that never missed one; "hold" keeps the torque and the arm goes elsewhere."""
+    on_time, truth_on_time = _robot(kind, "replay")
+    _run(on_time, set())
+    late, truth_late = _robot(kind, "replay")
+    _run(late, MISSED)
+    assert late.late_ticks.replayed == len(MISSED) and late.stats()["replayed_ticks"] == len(MISSED)
+    assert _truth_samples(truth_late) == _truth_samples(truth_on_time)  # every sample, bit for bit
+    assert late.station.plant.q == on_time.station.plant.q
+    if kind == "puma":
+        assert [s.encode() for s in late.serial.samples] == [s.encode() for s in on_time.serial.samples]
+    held, truth_held = _robot(kind, "hold")
+    _run(held, MISSED)
+    assert held.late_ticks.replayed == 0 and held.station.held_steps == len(MISSED)
+    assert len(_truth_samples(truth_held)) == 600 - len(MISSED)
+    assert held.station.plant.q != on_time.station.plant.q
+
+
+def test_a_stall_of_fifty_periods_or_more_is_held_even_when_replaying() -> None:
+    device, _ = _robot("puma", "replay")
+    _run(device, set(range(200, 260)))  # 60 ms without a tick: a fault, not jitter
+    assert device.late_ticks.replayed == 0 and device.station.held_steps == 49  # MAX_HELD_STEPS - 1, rest skipped
+
+
+def test_late_ticks_refuses_an_unknown_mode() -> None:
+    with pytest.raises(ValueError, match="late_ticks"):
+        LateTicks("catch_up", MS)

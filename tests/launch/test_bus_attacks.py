@@ -34,10 +34,12 @@ HEADER = struct.Struct("<BBIq")  # type, version, seq, sample_time_ns (WIRE.md, 
 FORGED_COMMANDS = [{"command": "stop"}, {"command": "start", "t0_ns": 0}, {"command": "heartbeat"}]
 REPLAYS = 3
 STRAY = 5
-# Clean real-time runs of this config and seed differ from each other by the host's timing alone: 9 runs on a
-# 2-core VM gave RMS x 0.48-0.65 mm, y 7.6-9.6 mm, z 3.6-12.9 mm. A forgery that got through moved an axis by
-# 0.2-1.2 m. So "the same run" is: within the spread of same-seed runs, with margin.
-SAME_SEED_SPREAD_M = 0.02
+# Real-time runs of one config and seed agree: the robots replay the control periods their loops missed
+# (realtime.late_ticks), so three runs of this one gave the same RMS within 0.001 mm. A forgery that got through
+# moved an axis by 0.2-1.2 m. A frame the host lost on the way (DROP congestion control), or one rendered or
+# estimated without all its inputs, changes the run by that frame: then the looser bound.
+SAME_SEED_M = 0.001
+ONE_FRAME_LOST_M = 0.02
 HOST_TIMING = re.compile(r"^(puma|two_link|camera) loop missed ")
 
 
@@ -128,9 +130,17 @@ def _same_run(attacked, clean: dict) -> None:
     # 6 s at 30 Hz, + 1; frames go with zenoh's DROP congestion control (a late frame is worth nothing), so a
     # loaded host may lose one on the way
     assert clean["frames"]["received"] >= 180 and abs(summary["frames"]["received"] - clean["frames"]["received"]) <= 1
-    for axis in "xyz":  # two real-time runs of one seed differ by the host's timing alone: SAME_SEED_SPREAD_M
-        assert abs(summary["rms_m"][axis] - clean["rms_m"][axis]) < SAME_SEED_SPREAD_M, (
-            axis, summary["rms_m"], clean["rms_m"])
+    exact = all(_every_frame(run) for run in (summary, clean))
+    bound = SAME_SEED_M if exact else ONE_FRAME_LOST_M
+    for axis in "xyz":
+        assert abs(summary["rms_m"][axis] - clean["rms_m"][axis]) < bound, (axis, summary["rms_m"], clean["rms_m"])
+
+
+def _every_frame(run: dict) -> bool:
+    """Every frame due was rendered, arrived and was estimated with all its inputs."""
+    camera = run["loops"].get("camera", {})
+    return (camera.get("missed", 1) == 0 and run["frames"]["received"] == camera.get("periods")
+            and not any(run["degraded_frames"].values()))
 
 
 def test_forged_commands_poses_frames_and_stray_keys_are_refused_and_the_run_is_a_clean_one(tmp_path, clean):

@@ -91,8 +91,13 @@ def test_realtime_run_loses_nothing_and_agrees_with_lockstep(tmp_path: Path) -> 
     assert rt["frames"]["rendered"] == rt["frames"]["received"] and rt["frames"]["lost"] == 0
     assert rt["velocity_messages"]["received"] == rt["velocity_messages"]["sent"] > 300
     assert rt["velocity_messages"]["crc_errors"] == 0 and rt["velocity_messages"]["gaps"] == 0
+    # the robots replay the periods their loops missed (realtime.late_ticks): with every frame in and estimated
+    # with all its inputs the real-time run is the lockstep one (0.01 mm here); a frame dropped by a slow host
+    # changes it by that frame
+    whole = camera["missed"] == 0 and not any(rt["degraded_frames"].values())
     for axis in "xyz":
-        assert abs(rt["rms_m"][axis] - ls["rms_m"][axis]) < 0.02, (axis, rt["rms_m"], ls["rms_m"])
+        assert abs(rt["rms_m"][axis] - ls["rms_m"][axis]) < (0.001 if whole else 0.02), (axis, rt["rms_m"],
+                                                                                          ls["rms_m"])
     assert set(rt["loops"]) >= {"puma", "two_link"}
     # the workstation's books on the bus (rtp/workstation/status), the last one after its final frame
     rec = read_recording(rt_path, skip=(FRAME_TOPIC,))
