@@ -30,7 +30,7 @@ from rt_pipeline.wire.messages import Estimate
 
 #: the serial decoder's counters a report shows (``wire.velocity_frame.COUNTER_NAMES`` less frames_ok and bytes)
 SERIAL_FAULTS = ("sequence_gaps", "crc_errors", "framing_errors", "duplicates", "reordered", "sequence_jumps",
-                 "resyncs", "non_finite", "out_of_range")
+                 "time_jumps", "resyncs", "non_finite", "out_of_range")
 
 
 def _interp_states(records: list[dict], t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

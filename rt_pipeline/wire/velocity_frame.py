@@ -40,8 +40,11 @@ SEQ_MODULUS = 1 << 32
 MAX_SEQ_GAP = 3000
 #: frames in a row, consecutive among themselves, that make a jump a new start of the sender (a restart)
 RESYNC_RUN = 3
+#: the stream's own clock: a frame that follows the sequence is stamped at most this much per sequence number
+#: after the last accepted one (a sender of 1 Hz or faster) and at most this much before it; else a time jump
+MAX_SAMPLE_INTERVAL_NS = 1_000_000_000
 COUNTER_NAMES = ("frames_ok", "crc_errors", "framing_errors", "sequence_gaps", "duplicates", "reordered",
-                 "sequence_jumps", "resyncs", "non_finite", "out_of_range", "bytes_in")
+                 "sequence_jumps", "time_jumps", "resyncs", "non_finite", "out_of_range", "bytes_in")
 
 
 def cobs_encode(data: bytes) -> bytes:
@@ -100,9 +103,11 @@ class Decoder:
     Counters (attributes): frames_ok, crc_errors, framing_errors (bad COBS, wrong length or version, or an
     over-long run without a delimiter), sequence_gaps (number of sequence numbers skipped), duplicates
     (the same sequence number again), reordered (older than the last one; dropped), sequence_jumps (more than
-    ``MAX_SEQ_GAP`` ahead of the last one: a stray or forged frame; dropped), resyncs (``RESYNC_RUN`` frames in a
-    row, consecutive among themselves, that are older or jumped: a sender that restarted; the sequence starts
-    again from the last of them, which is accepted), non_finite (a valid frame
+    ``MAX_SEQ_GAP`` ahead of the last one: a stray or forged frame; dropped), time_jumps (a seq that follows, but
+    a stamp more than ``MAX_SAMPLE_INTERVAL_NS`` per sequence step after the last accepted one, or more than it
+    before: a stray or forged frame; dropped, so that it cannot take the sequence from the genuine frames),
+    resyncs (``RESYNC_RUN`` frames in a row, consecutive among themselves, that are older or jumped: a sender
+    that restarted; the sequence starts again from the last of them, which is accepted), non_finite (a valid frame
     carrying NaN or Inf; dropped), out_of_range (a valid, finite frame with a component of v_c beyond
     ``max_abs`` m/s or of omega beyond ``max_abs_omega`` rad/s (default: ``max_abs``); dropped; off unless
     ``max_abs`` is given), bytes_in. The buffer never holds more than ``max_frame`` bytes: an over-long run is
@@ -118,6 +123,7 @@ class Decoder:
         self._buffer = bytearray()
         self._overflowing = False
         self._last_seq: int | None = None
+        self._last_t_ns = 0
         self._run_last: int | None = None  # the newest of the frames in a row that did not follow the sequence
         self._run = 0
         self.frames_ok = 0
@@ -127,6 +133,7 @@ class Decoder:
         self.duplicates = 0
         self.reordered = 0
         self.sequence_jumps = 0
+        self.time_jumps = 0
         self.resyncs = 0
         self.non_finite = 0
         self.out_of_range = 0
@@ -189,7 +196,7 @@ class Decoder:
         if self._out_of_range(values):
             self.out_of_range += 1
             return None
-        if not self._accept_sequence(seq):
+        if not self._accept_sequence(seq, t_ns):
             return None
         self.frames_ok += 1
         return CameraVelocity(seq, t_ns, (vx, vy, vz), (wx, wy, wz))
@@ -204,15 +211,35 @@ class Decoder:
         """All counters by name (the attributes above), e.g. for a log line or a test's comparison."""
         return {name: getattr(self, name) for name in COUNTER_NAMES}
 
-    def _accept_sequence(self, seq: int) -> bool:
+    def _accept_sequence(self, seq: int, t_ns: int) -> bool:
         last = self._last_seq
         if last is None:
-            self._last_seq = seq
+            self._last_seq, self._last_t_ns = seq, t_ns
             return True
         step = (seq - last) % SEQ_MODULUS
         if step == 0:
             self.duplicates += 1
             return False
+        on_clock = -MAX_SAMPLE_INTERVAL_NS <= t_ns - self._last_t_ns <= step * MAX_SAMPLE_INTERVAL_NS
+        if step <= MAX_SEQ_GAP and on_clock:
+            self.sequence_gaps += step - 1
+            self._last_seq, self._last_t_ns, self._run = seq, t_ns, 0
+            return True
+        # older than the last, too far ahead, or off the stream's clock: one stray frame, or the first of a
+        # sender that started again
+        self._run = self._run + 1 if self._run and seq == (self._run_last + 1) % SEQ_MODULUS else 1
+        self._run_last = seq
+        if self._run >= RESYNC_RUN:
+            self.resyncs += 1
+            self._last_seq, self._last_t_ns, self._run = seq, t_ns, 0
+            return True
+        if step <= MAX_SEQ_GAP:
+            self.time_jumps += 1
+        elif step >= SEQ_MODULUS // 2:
+            self.reordered += 1
+        else:
+            self.sequence_jumps += 1
+        return False
         if step <= MAX_SEQ_GAP:
             self.sequence_gaps += step - 1
             self._last_seq, self._run = seq, 0

@@ -1,5 +1,6 @@
-"""Forged and stray messages on the bus of a real-time run, sent by plain zenoh sessions written here from
-docs/WIRE.md and docs/SECURITY.md (struct, json, zenoh's own config keys; no project codec).
+"""Forged and stray messages on the bus and on the serial line of a real-time run, sent by plain zenoh sessions
+and raw bytes on the pty written here from docs/WIRE.md and docs/SECURITY.md (struct, zlib, json, zenoh's own
+config keys; no project codec).
 
 On the open bus (``bus.security = "off"``): commands without the run's control key, a replayed genuine
 heartbeat, a pose and a frame stamped an hour ahead, messages on a key of no process. Each is refused and
@@ -14,10 +15,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import random
 import re
 import struct
 import threading
 import time
+import zlib
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -108,6 +113,58 @@ class _Attacker(threading.Thread):
         self.sent.set()
 
 
+def _cobs(data: bytes) -> bytes:
+    """COBS as WIRE.md gives it: each group up to a 0x00 sent as its length + 1 and its bytes."""
+    out = bytearray()
+    for group in data.split(b"\x00"):
+        out += bytes([len(group) + 1]) + group
+    return bytes(out)
+
+
+def _velocity_frame(seq: int, t_ns: int, v_c=(0.0, 0.0, 0.0), omega=(0.0, 0.0, 0.0)) -> bytes:
+    """A serial velocity frame as WIRE.md gives it: 0x00 COBS(version, seq, t, v_c, omega, crc32) 0x00."""
+    body = struct.pack("<BIq6d", 1, seq % 2**32, t_ns, *v_c, *omega)
+    return b"\x00" + _cobs(body + struct.pack("<I", zlib.crc32(body))) + b"\x00"
+
+
+class _LineAttacker(threading.Thread):
+    """Writes on the PUMA's end of the run's serial line (RUN_DIR/serial_puma, the pty the launcher makes), 1 s
+    into the measured run: a burst of line noise, one frame 2^30 sequence numbers ahead, one frame two numbers
+    ahead stamped an hour ahead. It learns the genuine stream's sequence and clock from rtp/puma/velocity (the open bus)."""
+
+    NOISE = 40
+
+    def __init__(self, run_dir: Path) -> None:
+        super().__init__(daemon=True)
+        self.run_dir = run_dir
+        self.hub = ""
+        self.velocity: list[tuple[int, int]] = []  # (seq, sample_time_ns) seen on the bus
+        self.sent = threading.Event()
+
+    def attach(self, bus, hub: str) -> None:
+        self.hub = hub
+        self.start()
+
+    def run(self) -> None:
+        with zenoh.open(_session_config(self.hub)) as session:
+            session.declare_subscriber("rtp/puma/velocity", lambda s: self.velocity.append(
+                HEADER.unpack_from(s.payload.to_bytes())[2:]))
+            deadline = time.monotonic() + 15
+            while (len(self.velocity) < 30 * 4.0 or not os.path.exists(self.run_dir / "serial_puma")) \
+                    and time.monotonic() < deadline:
+                time.sleep(0.01)  # the pre-roll (3 s) and 1 s of the measured run
+            seq, t_ns = self.velocity[-1]
+            noise = bytes(random.Random(1).randrange(1, 256) for _ in range(self.NOISE))
+            fd = os.open(self.run_dir / "serial_puma", os.O_WRONLY | os.O_NOCTTY)
+            try:  # each a write of its own: a pty takes a small write whole, between the PUMA's frames
+                os.write(fd, noise + b"\x00")
+                os.write(fd, _velocity_frame(seq + 2**30, t_ns + 33_000_000, (0.3, 0.0, 0.0)))
+                os.write(fd, _velocity_frame(seq + 2, t_ns + HOUR_NS, (0.0, 0.3, 0.0)))
+            finally:
+                os.close(fd)
+        self.sent.set()
+
+
 def _config(security: str):
     cfg = load_config("exp1_set4")
     return dataclasses.replace(cfg, experiment=dataclasses.replace(cfg.experiment, duration_s=6.0),
@@ -122,7 +179,7 @@ def clean(tmp_path_factory):
     return analyse(read_recording(path, skip=(FRAME_TOPIC,))).summary()
 
 
-def _same_run(attacked, clean: dict) -> None:
+def _same_run(attacked, clean: dict, lost_velocities: int = 0) -> None:
     summary = attacked.summary()
     for run in (summary, clean):  # a loaded host may miss loop periods (degraded): nothing else may be wrong
         assert run["verdict"] in ("ok", "degraded"), run["reasons"]
@@ -130,6 +187,8 @@ def _same_run(attacked, clean: dict) -> None:
     # 6 s at 30 Hz, + 1; frames go with zenoh's DROP congestion control (a late frame is worth nothing), so a
     # loaded host may lose one on the way
     assert clean["frames"]["received"] >= 180 and abs(summary["frames"]["received"] - clean["frames"]["received"]) <= 1
+    sent, received = summary["velocity_messages"]["sent"], summary["velocity_messages"]["received"]
+    assert received == sent - lost_velocities, (sent, received)  # every genuine sample but those refused
     exact = all(_every_frame(run) for run in (summary, clean))
     bound = SAME_SEED_M if exact else ONE_FRAME_LOST_M
     for axis in "xyz":
@@ -160,6 +219,24 @@ def test_forged_commands_poses_frames_and_stray_keys_are_refused_and_the_run_is_
     assert "rtp/intruder/x" not in rec.topics
     attacked = analyse(rec)
     assert "refused, never used" in report_text(attacked)
+    _same_run(attacked, clean)
+
+
+def test_noise_and_forged_frames_on_the_serial_line_are_refused_and_the_run_is_a_clean_one(tmp_path, clean):
+    attacked_path = tmp_path / "line.mcap"
+    attacker = _LineAttacker(attacked_path.with_suffix(""))
+    run_realtime(_config("off"), seed=1, recording=attacked_path, status=False, on_bus=attacker.attach)
+    assert attacker.sent.wait(10), "the attack was never sent"
+    rec = read_recording(attacked_path, skip=(FRAME_TOPIC,))
+    attacked = analyse(rec)
+    serial = attacked.serial
+    # the noise, the seq 2^30 ahead, the frame an hour ahead of the stream's own clock: each dropped and counted,
+    # none of them taking the sequence from the genuine frames
+    assert serial["framing_errors"] >= 1 and serial["sequence_jumps"] == 1 and serial["time_jumps"] == 1, serial
+    assert serial["reordered"] == serial["duplicates"] == serial["resyncs"] == 0, serial
+    assert "time jumps" in report_text(attacked)
+    received = [r["v_c"] for r in rec.topics["rtp/workstation/velocity"]]
+    assert (0.3, 0.0, 0.0) not in map(tuple, received) and (0.0, 0.3, 0.0) not in map(tuple, received)
     _same_run(attacked, clean)
 
 

@@ -22,6 +22,9 @@ samples = st.builds(
 )
 
 
+PERIOD_NS = 33_333_333  # 30 Hz
+
+
 def sample(seq: int, t: int = 0, v=(0.01, 0.05, 0.0), w=(0.0, 0.0, -0.05)) -> CameraVelocity:
     return CameraVelocity(seq, t, v, w)
 
@@ -49,7 +52,8 @@ def test_frame_round_trip(s: CameraVelocity) -> None:
 def test_garbage_before_a_frame_costs_only_itself(seed: int) -> None:
     """0 to 40 random bytes (zeros included) before each of 50 frames: every frame is decoded."""
     rnd = random.Random(seed)
-    items = [CameraVelocity(i, rnd.getrandbits(63), tuple(rnd.uniform(-1, 1) for _ in range(3)),
+    start = rnd.getrandbits(62)  # a stream's stamps follow its clock (time_jumps otherwise)
+    items = [CameraVelocity(i, start + i * PERIOD_NS, tuple(rnd.uniform(-1, 1) for _ in range(3)),
                             tuple(rnd.uniform(-1, 1) for _ in range(3))) for i in range(50)]
     stream = b"".join(rnd.randbytes(rnd.randint(0, 40)) + encode(s) for s in items)
     decoder = Decoder()
@@ -59,7 +63,8 @@ def test_garbage_before_a_frame_costs_only_itself(seed: int) -> None:
 
 @given(st.lists(samples, min_size=1, max_size=20), st.integers(0, 2**32 - 1), st.randoms(use_true_random=False))
 def test_any_chunking_of_the_stream_gives_the_same_samples(items, start, rnd) -> None:
-    items = [CameraVelocity((start + i) % 2**32, s.sample_time_ns, s.v_c, s.omega) for i, s in enumerate(items)]
+    t0 = items[0].sample_time_ns // 2  # a stream's stamps follow its clock (time_jumps otherwise)
+    items = [CameraVelocity((start + i) % 2**32, t0 + i * PERIOD_NS, s.v_c, s.omega) for i, s in enumerate(items)]
     stream = b"".join(encode(s) for s in items)
     decoder = Decoder()
     out, i = [], 0

@@ -316,8 +316,10 @@ def random_samples(n: int, seed: int) -> list[tuple[int, int, tuple, tuple]]:
     rng = random.Random(seed)
     start = rng.choice([0, 2**32 - n // 2, rng.randrange(2**32)])  # across the wrap too
     out = []
+    # a stream's stamps follow its clock (at most 1 s a step, else time_jumps), from either end of the range
+    t = rng.choice([-(2**63), rng.randrange(-(2**62), 2**62), 2**63 - 1 - n * 10**9])
     for k in range(n):
-        t = rng.choice([rng.randrange(-(2**63), 2**63), rng.randrange(10**18), 0, -1, 2**63 - 1, -(2**63)])
+        t += rng.choice([0, 1, 33_333_333, rng.randrange(10**9), 10**9]) if k else 0
         values = [rng.choice([rng.uniform(-1.9, 1.9), 0.0, -0.0, 5e-324, 1e-300, 1.0]) for _ in range(6)]
         out.append(((start + k) % 2**32, t, tuple(values[:3]), tuple(values[3:])))
     return out
@@ -352,7 +354,7 @@ def test_the_receiver_drops_and_counts_as_documented() -> None:
     decoder = Decoder(max_abs=2.0, max_abs_omega=5.0)
     # sequence rules: wrap at 2^32 without a gap, a gap, a duplicate, an older one, the first whatever its seq
     seqs = [2**32 - 2, 2**32 - 1, 0, 2, 2, 1, 3]
-    got = decoder.feed(b"".join(lab_frame(s, s, v, w) for s in seqs))
+    got = decoder.feed(b"".join(lab_frame(s, 33 * k, v, w) for k, s in enumerate(seqs)))
     assert [s.seq for s in got] == [2**32 - 2, 2**32 - 1, 0, 2, 3]
     assert (decoder.sequence_gaps, decoder.duplicates, decoder.reordered) == (1, 1, 1)
     # garbage (no 0x00 in it) before a frame costs only itself, closed by the frame's leading delimiter
@@ -372,6 +374,12 @@ def test_the_receiver_drops_and_counts_as_documented() -> None:
     assert [s.seq for s in decoder.feed(b"".join(frames))] == [7]
     assert (decoder.crc_errors, decoder.framing_errors, decoder.non_finite, decoder.out_of_range) == (1, 3, 1, 2)
     assert decoder.sequence_gaps == 2  # 6 was never accepted: 5 -> 7 skips one, plus the earlier gap
+    # frames whose seqs follow but whose stamps are off the stream's clock (an hour ahead, 2 s behind): dropped,
+    # and the genuine frames go on as if they had never come
+    hour = 3600 * 10**9
+    stream = [lab_frame(9, hour, v, w), lab_frame(8, -2 * 10**9, v, w), lab_frame(8, 40, v, w), lab_frame(9, 73, v, w)]
+    assert [s.seq for s in decoder.feed(b"".join(stream))] == [8, 9]
+    assert (decoder.time_jumps, decoder.sequence_gaps, decoder.resyncs) == (2, 2, 0)
 
 
 # -- bus messages ------------------------------------------------------------------------------------------------
