@@ -130,7 +130,8 @@ def _velocity_frame(seq: int, t_ns: int, v_c=(0.0, 0.0, 0.0), omega=(0.0, 0.0, 0
 class _LineAttacker(threading.Thread):
     """Writes on the PUMA's end of the run's serial line (RUN_DIR/serial_puma, the pty the launcher makes), 1 s
     into the measured run: a burst of line noise, one frame 2^30 sequence numbers ahead, one frame two numbers
-    ahead stamped an hour ahead. It learns the genuine stream's sequence and clock from rtp/puma/velocity (the open bus)."""
+    ahead stamped an hour ahead. It learns the genuine stream's sequence and clock from rtp/puma/velocity (the
+    open bus)."""
 
     NOISE = 40
 
