@@ -478,12 +478,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 # -- rtp run, report, replay -----------------------------------------------------------------------------
 def _finish_report(rec_path: Path, out_dir: Path, json_path: str | None, accept_degraded: bool,
                    extra: dict | None = None, prediction=None, lockstep_twin: ExperimentConfig | None = None,
-                   host_logs: Sequence[Path] = (), memory=None) -> int:
+                   host_logs: Sequence[Path] = (), memory=None, figures=None) -> int:
     """Analyse the recording (merged with ``host_logs``, the other hosts' own logs), print the report and its
     verdict, write the figure (and the JSON); the exit status is the verdict's (``study.verdict.EXIT_STATUS``;
     degraded is 0 with ``accept_degraded``). ``lockstep_twin``: also run this config in lockstep with the run's
     seed and print the real-time fidelity (``study.fidelity``), in the JSON as ``fidelity``. ``memory``: the
-    run as its file reads back (``io.recorder.MemoryRecorder``), analysed instead of reading the file."""
+    run as its file reads back (``io.recorder.MemoryRecorder``), analysed instead of reading the file.
+    ``figures``: a ``study.figures.FigureWorker`` started earlier, which draws the figure (else drawn here)."""
     # lazy (module docstring): the recording's reader and the figure
     from rt_pipeline.io.recorder import FRAME_TOPIC, merge_recordings, read_recording
     from rt_pipeline.study.analysis import analyse, report_text
@@ -500,7 +501,8 @@ def _finish_report(rec_path: Path, out_dir: Path, json_path: str | None, accept_
     if analysis.t_s.size:
         name = f"{analysis.experiment}_{analysis.mode}_seed{analysis.seed}.png"
         replaced = (out_dir / name).exists()
-        figure = plot_recording(analysis, out_dir / name)
+        figure = figures.plot(analysis, out_dir / name) if figures is not None else plot_recording(analysis,
+                                                                                                     out_dir / name)
     print(f"recording: {rec_path}\nfigure: {figure if figure else 'none (no estimate to plot)'}"
           + (" (replaced the figure that was there)" if figure and replaced else ""))
     summary, extra = analysis.summary(), dict(extra or {})
@@ -587,6 +589,16 @@ def cmd_run(args: argparse.Namespace) -> int:
         cfg = with_remote_devices(cfg, args.listen, args.remote)
     if (reason := check_tracker(cfg)) is not None:
         raise UserError(f"{cfg.source}: {reason}")
+    if args.mode != "lockstep":  # a real-time run has its cores' use measured: nothing else runs beside it
+        return _run(args, cfg, None)
+    from rt_pipeline.study.figures import FigureWorker  # lazy (module docstring)
+
+    with FigureWorker() as figures:  # matplotlib's imports on another core while the run goes on
+        return _run(args, cfg, figures)
+
+
+def _run(args: argparse.Namespace, cfg: ExperimentConfig, figures) -> int:
+    """``rtp run`` from the checked config on: Kc, the estimator, the run, the report (figure by ``figures``)."""
     cfg, kc = _resolved_kc(cfg)
     estimator = _build_estimator(cfg)  # its design is start-up, before the run's clock
     out_dir = Path(args.out)
@@ -621,7 +633,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(f"run took {elapsed:.1f} s")
     twin = cfg if args.compare_lockstep and args.mode == "realtime" else None
     return _finish_report(rec_path, out_dir, args.json, args.accept_degraded, {"wall_time_s": elapsed}, prediction,
-                          twin, memory=memory if args.mode == "lockstep" else None)
+                          twin, memory=memory if args.mode == "lockstep" else None, figures=figures)
 
 
 def cmd_node(args: argparse.Namespace) -> int:

@@ -33,8 +33,16 @@ from hw_emulators.devices.common import (
 )
 from hw_emulators.lab import LabSetup
 from hw_emulators.models import two_link
-from hw_emulators.scene.renderer import MarkerPose, SceneModel, SceneRenderer, SensorModel, unit_noise
+from hw_emulators.scene.renderer import (
+    MarkerPose,
+    SceneModel,
+    SceneRenderer,
+    SensorModel,
+    table_texture,
+    unit_noise,
+)
 from rt_pipeline.errors import WireError
+from rt_pipeline.io import cache as disk_cache
 from rt_pipeline.rt.stats import Histogram
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.fault_schedule import SCENE_KINDS, parse_fault_schedule
@@ -162,6 +170,16 @@ class UnitNoise:
                 self._cv.notify_all()
 
 
+def _kept_texture(scene: SceneModel) -> np.ndarray:
+    """The scene's table texture, from the disk cache (``io.cache``) or made and kept there."""
+    name = disk_cache.key("table texture", repr(scene))
+    texture = disk_cache.read_pickle("texture", name)
+    if not isinstance(texture, np.ndarray):
+        texture = table_texture(scene)
+        disk_cache.write_pickle("texture", name, texture)
+    return texture
+
+
 def sensor_model(cam: Mapping, seed: int = 0) -> SensorModel:
     """The sensor model of the config's camera section."""
     return SensorModel(exposure_s=float(cam["exposure_s"]), full_well_e=float(cam["full_well_e"]),
@@ -191,9 +209,9 @@ class CameraDevice:
         cam = config["camera"]
         self.frame_period_ns = round(1e9 / float(cam.get("frame_rate_hz", FRAME_RATE_HZ)))
         self.sensor = sensor or sensor_model(cam, seed)
-        self.renderer = SceneRenderer(np.array(cam["K_c_true"]), None,
-                                      SceneModel(table_height_m=layout.marker_plane_z), self.sensor,
-                                      int(cam["width_px"]), int(cam["height_px"]))
+        scene = SceneModel(table_height_m=layout.marker_plane_z)
+        self.renderer = SceneRenderer(np.array(cam["K_c_true"]), None, scene, self.sensor, int(cam["width_px"]),
+                                      int(cam["height_px"]), table_texture=_kept_texture(scene))
         self.renderer.unit_noise = UnitNoise((self.renderer.height, self.renderer.width), self.sensor.seed)
         self.period_ns = int(period_ns)
         self.start_time_ns = 0

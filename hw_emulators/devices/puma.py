@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from hw_emulators.control.camera_motion import plan_camera_motion
+from hw_emulators.control.camera_motion import CameraMotionPlan, plan_camera_motion
 from hw_emulators.control.puma_station import PumaStation, PumaStationConfig
 from hw_emulators.devices.common import (
     HostOptions,
@@ -33,6 +33,7 @@ from hw_emulators.devices.serial_sender import SerialSender
 from hw_emulators.devices.state_batch import StateBatcher
 from hw_emulators.lab import LabSetup
 from hw_emulators.models import puma560
+from rt_pipeline.io import cache as disk_cache
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import CameraVelocity, encode_robot_state
 from rt_pipeline.wire.velocity_frame import encode
@@ -64,8 +65,7 @@ class PumaDevice:
         key = (repr(scenario), repr(options))
         plan = plan_cache.get(key) if plan_cache is not None else None
         if plan is None:
-            plan = plan_camera_motion(scenario.twist, scenario.duration_s, layout.camera_start,
-                                      puma560.DOWNWARD_START_Q, options.tool_nominal, dt=options.dt)
+            plan = _kept_plan(scenario, options, layout)
             if plan_cache is not None:
                 plan_cache[key] = plan
         self.station = PumaStation(PumaStationConfig(dt=options.dt, tool_true=options.tool_true,
@@ -131,6 +131,18 @@ class PumaDevice:
         return {"velocity_skipped": self.velocity_skipped, "replayed_ticks": self.late_ticks.replayed,
                 "serial_dropped": getattr(self.serial, "dropped", 0),
                 "serial_write_errors": getattr(self.serial, "write_errors", 0)}
+
+
+def _kept_plan(scenario, options, layout) -> CameraMotionPlan:
+    """The camera's motion plan for this scenario and lab, from the disk cache (``io.cache``) or planned and kept
+    there (planning takes about 0.15 s)."""
+    name = disk_cache.key("camera plan", repr(scenario), repr(options), repr(layout.camera_start.tolist()))
+    plan = disk_cache.read_pickle("plan", name)
+    if not isinstance(plan, CameraMotionPlan):
+        plan = plan_camera_motion(scenario.twist, scenario.duration_s, layout.camera_start,
+                                  puma560.DOWNWARD_START_Q, options.tool_nominal, dt=options.dt)
+        disk_cache.write_pickle("plan", name, plan)
+    return plan
 
 
 def warm_up() -> None:

@@ -346,12 +346,23 @@ def _distractor_fn(d: Distractor, g: MarkerGeometry) -> Callable[[Array, Array],
     return fn
 
 
-@functools.lru_cache(maxsize=4)
-def _table_texture(sc: SceneModel) -> NDArray[np.uint8]:
-    """The table's albedo texture (uint8, albedo * 255) with its distractors; cached (built in about 0.3 s)."""
+def _table_texture_shape(sc: SceneModel) -> tuple[int, int]:
     hx, hy = sc.table_half_extent_m
     t = sc.table_texel_m
-    nx, ny = math.ceil(2 * hx / t) + 1, math.ceil(2 * hy / t) + 1
+    return math.ceil(2 * hy / t) + 1, math.ceil(2 * hx / t) + 1
+
+
+def table_texture(sc: SceneModel) -> NDArray[np.uint8]:
+    """The table's albedo texture (uint8, albedo * 255, rows along y) with its distractors, for ``SceneRenderer``
+    (built in about 0.3 s, then kept for the process)."""
+    return _table_texture(sc)
+
+
+@functools.lru_cache(maxsize=4)
+def _table_texture(sc: SceneModel) -> NDArray[np.uint8]:
+    hx, hy = sc.table_half_extent_m
+    t = sc.table_texel_m
+    ny, nx = _table_texture_shape(sc)
     rng = np.random.default_rng(sc.texture_seed)
     noise = _band_limited_noise((ny, nx), t, sc.texture_scales_m, sc.texture_weights, rng)
     albedo = np.clip(sc.texture_mean_albedo + sc.texture_std_albedo * noise, 0.05, 0.9).astype(np.float64)
@@ -397,7 +408,10 @@ class SceneRenderer:
     """Renders frames of the downward camera; built once per camera (true K, distortion, scene, sensor)."""
 
     def __init__(self, K: ArrayLike, dist: ArrayLike | None = None, scene: SceneModel | None = None,
-                 sensor: SensorModel | None = None, width_px: int = 640, height_px: int = 480) -> None:
+                 sensor: SensorModel | None = None, width_px: int = 640, height_px: int = 480,
+                 table_texture: NDArray[np.uint8] | None = None) -> None:
+        """``table_texture``: the scene's table texture made earlier (``table_texture(scene)``, e.g. kept on disk
+        by the caller), else made here (about 0.3 s)."""
         K = np.array(K, dtype=float)
         if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
             raise ValueError(f"K must be a finite 3x3 intrinsic matrix with positive focal lengths, got {K!r}")
@@ -413,7 +427,7 @@ class SceneRenderer:
         if self._distorted and K[0, 1] != 0.0:
             raise ValueError("a skewed K (K[0, 1] != 0) is supported only without distortion")
         self._build_canvas()
-        self._build_table()
+        self._build_table(table_texture)
         self._build_marker()
         self._acc = np.zeros((self._canvas_h, self._canvas_w), np.float32)
         self._tmp = np.zeros((self._canvas_h, self._canvas_w), np.uint8)
@@ -455,11 +469,16 @@ class SceneRenderer:
         self.K_canvas[0, 2] -= ox
         self.K_canvas[1, 2] -= oy
 
-    def _build_table(self) -> None:
+    def _build_table(self, texture: NDArray[np.uint8] | None) -> None:
         sc = self.scene
         hx, hy = sc.table_half_extent_m
         # texture pixel (i, j) <-> table point (-hx + i texel, -hy + j texel)
-        self._table_tex = _table_texture(sc)
+        if texture is None:
+            texture = _table_texture(sc)
+        elif texture.dtype != np.uint8 or texture.shape != _table_texture_shape(sc):
+            raise ValueError(f"table_texture must be uint8 of shape {_table_texture_shape(sc)}, got "
+                             f"{texture.dtype} {texture.shape}")
+        self._table_tex = texture
         t = sc.table_texel_m
         self._table_tex_to_plane = np.array([[t, 0.0, -hx], [0.0, t, -hy], [0.0, 0.0, 1.0]])
 

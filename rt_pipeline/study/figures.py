@@ -2,7 +2,9 @@
 estimators' errors on one set.
 
 matplotlib is imported inside the figure functions: it costs about a second to import, and most commands that
-import this module (a report without a figure, a test) draw nothing.
+import this module (a report without a figure, a test) draw nothing. A command that knows it will draw a run's
+figure can start a ``FigureWorker`` first: a process of its own that imports matplotlib on another core while
+the run goes on, and draws there.
 """
 
 from __future__ import annotations
@@ -145,6 +147,61 @@ def plot_recording(analysis: RunAnalysis, path: Path) -> Path:
     return _thesis_figure(a.velocity_t_s, a.velocity_received, a.t_s, np.where(valid, a.error, np.nan), a.truth,
                           np.where(valid, a.estimate, np.nan), a.settle_s, f"{a.experiment} ({a.mode}, seed {a.seed})",
                           path, rms_m=a.rms_m, thesis_rms_m=a.thesis_rms_m, marked=marked & a.valid)
+
+
+class FigureWorker:
+    """``plot_recording`` in a process of its own (spawned, one worker), started ahead of the run so that its
+    imports overlap the run on another core. ``plot`` waits for the figure; where the worker cannot draw (it
+    died, or the host cannot start it) the figure is drawn here instead. ``close()`` ends the worker."""
+
+    def __init__(self) -> None:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self._pool: ProcessPoolExecutor | None = None
+        try:
+            self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+            self._warm = self._pool.submit(_pyplot_ready)  # starts the worker and its imports now
+        except OSError:
+            self._pool = None
+
+    def plot(self, analysis: RunAnalysis, path: Path) -> Path:
+        from concurrent.futures.process import BrokenProcessPool
+
+        if self._pool is not None:
+            try:
+                return self._pool.submit(plot_recording, analysis, Path(path)).result()
+            except (BrokenProcessPool, OSError):
+                pass
+        return plot_recording(analysis, path)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self) -> FigureWorker:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _pyplot_ready() -> bool:
+    """The worker's start: matplotlib, what a run's analysis unpickles into, and one small figure drawn (fonts
+    and the Agg renderer loaded), so that the run's figure pays for none of them."""
+    import io
+
+    import rt_pipeline.study.analysis  # noqa: F401  (RunAnalysis and what it holds)
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(2, 2))
+    ax.plot([0.0, 1.0], [0.0, 1.0], label="x")
+    ax.legend()
+    ax.set_title("warm-up")
+    fig.savefig(io.BytesIO(), format="png", dpi=30)
+    plt.close(fig)
+    return True
 
 
 def plot_estimators(name: str, curves: dict[str, tuple[np.ndarray, np.ndarray]], path: Path, seed: int) -> Path:

@@ -15,24 +15,20 @@
 Only the emulated camera can be calibrated by an emulated run: with another camera source (a real camera, a
 video, an external camera device) ``reestimated`` takes the configured ``K_c`` and says so (``KcChoice.note``).
 
-Cache: ``$RTP_CACHE_DIR/kc/KEY.json`` (default ``~/.cache/rt_pipeline``), one JSON file per key, written
-atomically; a file that cannot be read or written is recomputed, never an error.
+Cache: ``$RTP_CACHE_DIR/kc/KEY.json`` (default ``~/.cache/rt_pipeline``; ``io.cache``), one JSON file per key,
+written atomically; a file that cannot be read or written is recomputed, never an error.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
-import hashlib
-import json
-import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from rt_pipeline.errors import UserError
 from rt_pipeline.experiment.config import ExperimentConfig, load_config
+from rt_pipeline.io import cache
 from rt_pipeline.launch.lockstep import run_lockstep
 from rt_pipeline.study.analysis import kc_text
 from rt_pipeline.study.calibration_run import calibrate_recording, emulated_camera
@@ -40,8 +36,7 @@ from rt_pipeline.study.calibration_run import calibrate_recording, emulated_came
 #: the thesis's calibration data: Set 1 of Experiment I (Section 5.1), at this seed
 CALIBRATION_SET = "exp1_set1"
 CALIBRATION_SEED = 0
-CACHE_ENV = "RTP_CACHE_DIR"
-_CODE_ROOTS = (Path(__file__).resolve().parents[1], Path(__file__).resolve().parents[2] / "hw_emulators")
+CACHE_ENV = cache.CACHE_ENV
 _MEMO: dict[str, KcChoice] = {}
 
 
@@ -78,27 +73,14 @@ def calibration_config(cfg: ExperimentConfig) -> ExperimentConfig:
 
 
 def cache_key(calibration: ExperimentConfig) -> str:
-    """sha256 of the calibration config (less the workstation's K_c) and of every
-    source file of the pipeline and the emulators."""
+    """The key (``io.cache.key``) of the calibration config (less the workstation's K_c) and of the code."""
     d = calibration.to_dict()
     d["camera"].pop("K_c", None)
-    h = hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode())
-    h.update(_code_digest())
-    return h.hexdigest()[:32]
-
-
-@functools.cache
-def _code_digest() -> bytes:
-    h = hashlib.sha256()
-    for root in _CODE_ROOTS:
-        for path in sorted(root.rglob("*.py")):
-            h.update(path.relative_to(root).as_posix().encode())
-            h.update(path.read_bytes())
-    return h.digest()
+    return cache.key(d)
 
 
 def cache_dir() -> Path:
-    return Path(os.environ.get(CACHE_ENV) or Path.home() / ".cache" / "rt_pipeline") / "kc"
+    return cache.root() / "kc"
 
 
 def resolve_kc(cfg: ExperimentConfig, announce: Callable[[str], None] | None = None
@@ -140,21 +122,13 @@ def _calibrate(calibration: ExperimentConfig) -> KcChoice:
 
 
 def _read_cache(key: str) -> KcChoice | None:
+    d = cache.read_json("kc", key)
     try:
-        d = json.loads((cache_dir() / f"{key}.json").read_text())
         d["K_c"] = tuple(tuple(float(v) for v in row) for row in d["K_c"])
         return dataclasses.replace(KcChoice(**d), cached=True)
-    except (OSError, ValueError, TypeError, KeyError):
+    except (ValueError, TypeError, KeyError):
         return None
 
 
 def _write_cache(key: str, choice: KcChoice) -> None:
-    folder = cache_dir()
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
-        with os.fdopen(fd, "w") as fh:
-            json.dump(choice.to_dict(), fh)
-        os.replace(tmp, folder / f"{key}.json")
-    except OSError:
-        pass  # an unwritable cache costs a calibration run next time, nothing else
+    cache.write_json("kc", key, choice.to_dict())

@@ -28,11 +28,13 @@ import itertools
 import time
 import warnings
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
-import cvxpy as cp
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
+
+if TYPE_CHECKING:
+    import cvxpy as cp
 
 from rt_pipeline.core.design.uio_matrices import (
     C_IMAGE,
@@ -118,6 +120,8 @@ class GainDesign:
         over-states it whenever P is not a multiple of I.
         """
         assert self.matrices is not None and self.P is not None
+        import scipy.linalg  # lazy: a quarter of a second to import
+
         Q = lyapunov_q(self.matrices, self.P, self.options.beta, self.options.uub)
         return float(scipy.linalg.eigh(-Q, self.P, eigvals_only=True)[0])
 
@@ -168,6 +172,7 @@ class _LmiProblem:
     """The cvxpy problem of Eq. 3-23, built once; beta is a parameter so that bisection re-solves quickly."""
 
     def __init__(self, A: Array, C: Array, D: Array, options: DesignOptions, p_min: float | None = None) -> None:
+        import cvxpy as cp  # lazy: a second to import, and a cached design solves nothing
         n = A.shape[0]
         F, G = separation_matrices(C, D)
         I_FC = np.eye(n) + F @ C
@@ -203,6 +208,7 @@ def solve_problem(problem: cp.Problem, solver: str, P: cp.Variable, scs_eps: flo
 
     SCS gets a tight tolerance; cvxpy's "solution may be inaccurate" warning is silenced because every
     solution is checked again in numpy by its caller."""
+    import cvxpy as cp  # lazy: a second to import, and a cached design solves nothing
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
@@ -307,6 +313,7 @@ def certify_gains(
     m: ObserverMatrices, beta: float, uub: bool = False, margin: float = 1e-9, solver: str = "CLARABEL"
 ) -> GainCertificate:
     """Search P > 0 with Eq. 3-23 < 0 for fixed K, Y (an LMI in P alone)."""
+    import cvxpy as cp  # lazy: a second to import, and a cached design solves nothing
     n = m.A.shape[0]
     P = cp.Variable((n, n), symmetric=True)
     PN = P @ m.N

@@ -46,7 +46,6 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
 
-import cvxpy as cp
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -264,6 +263,7 @@ class _PolytopeProblem:
     """Eq. 3-23 at every vertex with one P and one P_Y; P_K per vertex (or common)."""
 
     def __init__(self, A_list: list[Array], C: Array, D: Array, options: PolytopeOptions, p_min: float) -> None:
+        import cvxpy as cp  # lazy: a second to import, and a cached design solves nothing
         n = 3
         F, G = separation_matrices(C, D)
         I_FC = np.eye(n) + F @ C
@@ -310,6 +310,7 @@ def _check_vertex(m: ObserverMatrices, P: Array, u: Array, options: PolytopeOpti
 
 def _try_solve(A_list: list[Array], C: Array, D: Array, us: Array, options: PolytopeOptions
                ) -> tuple[bool, dict]:
+    import cvxpy as cp  # lazy: a second to import, and a cached design solves nothing
     attempts = []
     for solver in options.solvers:
         p_min = max(options.p_min, 1.0) if solver == "SCS" else options.p_min

@@ -21,7 +21,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from rt_pipeline.core.model.perspective import f_jacobian
@@ -154,6 +153,8 @@ def invariant_zeros(A: ArrayLike, C: ArrayLike, D: ArrayLike, rtol: float = 1e-9
     probe = 0.7371 + 0.3119j  # the normal rank, checked at a point no design matrix is likely to hit
     if smallest_sv(probe * scale) <= rtol * scale:
         return np.array([np.nan])
+    import scipy.linalg  # lazy: a quarter of a second to import, for a design check alone
+
     rng = np.random.default_rng(12345)
     W = rng.standard_normal((n + nd, n + p))
     alpha, beta = scipy.linalg.eigvals(W @ A0, W @ E0, homogeneous_eigvals=True)
