@@ -725,11 +725,18 @@ def cmd_bench(args: argparse.Namespace) -> int:
               "zero so the target stays in view", flush=True)
     else:
         cfg = _with_duration(cfg, args.duration)
+    one_host = cfg
+    if args.listen or args.remote:
+        from rt_pipeline.launch.realtime import with_remote_devices  # lazy (module docstring)
+
+        cfg = with_remote_devices(cfg, args.listen, args.remote)
+    cfg, kc = _resolved_kc(cfg)
+    one_host = dataclasses.replace(one_host, camera=cfg.camera)  # the lockstep twin: every device here
     out_dir = Path(args.out)
     print(f"{cfg.experiment.id}: real-time pipeline for {cfg.experiment.duration_s:g} s with side baselines",
           flush=True)
     try:
-        result = run_bench(cfg, out_dir, seed=args.seed, status=not args.quiet)
+        result = run_bench(cfg, out_dir, seed=args.seed, status=not args.quiet, kc=kc.to_dict())
     except LaunchError as exc:
         print(f"rtp bench: {exc}", file=sys.stderr)
         return EXIT_FAILED
@@ -737,7 +744,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     figure = plot(result, Path(args.plot) if args.plot else out_dir / f"{cfg.experiment.id}_bench.png")
     print(f"figure: {figure}")
     analysis = _recording_analysis(Path(result.report["recording"]))
-    fidelity = _fidelity(cfg, analysis.summary(), out_dir / f"{cfg.experiment.id}_bench_lockstep_seed{args.seed}.mcap")
+    fidelity = _fidelity(one_host, analysis.summary(),
+                         out_dir / f"{cfg.experiment.id}_bench_lockstep_seed{args.seed}.mcap")
     verdict = analysis.verdict
     print(verdict.text())
     if args.json:
@@ -931,6 +939,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="PNG of the latency distributions (default: in --out)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.add_argument("--accept-degraded", action="store_true", help=ACCEPT_HELP)
+    p.add_argument("--listen", metavar="ENDPOINT", type=_endpoint, default=None,
+                   help="the bus hub on this host's address, for devices on other hosts, e.g. tcp/192.0.2.1:7447 "
+                        "(default: bus.hub, loopback)")
+    p.add_argument("--remote", metavar="DEVICES", type=_device_names, default=(),
+                   help="devices that run on other hosts (rtp node) and join through --listen, e.g. puma,two_link; "
+                        "their stages are aligned by their nodes' clock offsets (default: none)")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("doctor", help="check this host for real-time runs: steal, idle states, PM QoS, "

@@ -318,10 +318,22 @@ class _Probes:
     KEYS: ClassVar[dict[str, str]] = {"velocity_age": "rtp/puma/velocity", "puma_state_age": "rtp/puma/state",
             "two_link_state_age": "rtp/two_link/state"}
 
-    def __init__(self, bus) -> None:
-        self.raw: dict[str, list[tuple[int, bytes]]] = {k: [] for k in self.KEYS}
+    @classmethod
+    def keys_for(cls, remote: tuple[str, ...]) -> dict[str, str]:
+        """The probes of a run whose ``remote`` devices are on other hosts: of those, the truth stream (which
+        crosses for the camera) instead of the 1 kHz state, which stays on their host (a subscriber here would
+        draw it across)."""
+        out = {}
+        for name, key in cls.KEYS.items():
+            device = name.removesuffix("_state_age")
+            out.update({f"{device}_truth_age": f"rtp/{device}/truth"} if device in remote else {name: key})
+        return out
+
+    def __init__(self, bus, remote: tuple[str, ...] = ()) -> None:
+        self.keys = self.keys_for(remote)
+        self.raw: dict[str, list[tuple[int, bytes]]] = {k: [] for k in self.keys}
         self._subs = []
-        for name, key in self.KEYS.items():
+        for name, key in self.keys.items():
             sink = self.raw[name]
             self._subs.append(bus.session.declare_subscriber(key, _stamp_sink(sink, 14)))
 
@@ -360,8 +372,12 @@ def _micro_timings(cfg: ExperimentConfig, repeat: int = 5) -> dict[str, list[flo
     return {"lmi_design": design}
 
 
-def run_bench(cfg: ExperimentConfig, out_dir: Path, seed: int = 0, status: bool = True) -> BenchResult:
-    """Run the real-time pipeline with every side measurement beside it; returns the report and raw samples."""
+def run_bench(cfg: ExperimentConfig, out_dir: Path, seed: int = 0, status: bool = True,
+              kc: dict | None = None) -> BenchResult:
+    """Run the real-time pipeline with every side measurement beside it; returns the report and raw samples.
+    ``kc``: where the config's Kc came from (``study.kc.KcChoice.to_dict()``), for the run's facts. Devices of
+    ``cfg.devices.remote`` run on other hosts (``rtp node``): their stages are taken on the run's time base,
+    which their nodes align by their clock-offset estimates (the report's ``clock`` and ``alignment``)."""
     duration = cfg.experiment.duration_s
     side_s = duration + 4.0  # the robots' pre-rolls start before t = 0
     recording = out_dir / f"{cfg.experiment.id}_bench_seed{seed}.mcap"
@@ -374,7 +390,7 @@ def run_bench(cfg: ExperimentConfig, out_dir: Path, seed: int = 0, status: bool 
         sides["side_bus"] = Bus(BusConfig(listen=(side_hub,)))
         sides["zenoh"] = _ZenohSide(sides["side_bus"])
         sides["secured"] = _SecuredSide(run_dir / "side_security")
-        sides["probes"] = _Probes(bus)
+        sides["probes"] = _Probes(bus, cfg.devices.remote)
         sides["publisher"] = subprocess.Popen([sys.executable, "-m", SIDE_PUBLISHER, "side-publisher", side_hub,
                                                str(side_s + 3.0), *sides["secured"].publisher_args()])
         sides["pty"] = _BarePty(side_s + 3.0)
@@ -386,7 +402,7 @@ def run_bench(cfg: ExperimentConfig, out_dir: Path, seed: int = 0, status: bool 
     timer = threading.Timer(4.0, lambda: micro.update(_micro_timings(cfg)))
     try:
         timer.start()
-        result = run_realtime(cfg, seed=seed, recording=recording, status=status, on_bus=attach)
+        result = run_realtime(cfg, seed=seed, recording=recording, status=status, on_bus=attach, kc=kc)
     finally:
         timer.cancel()
         if "publisher" in sides:
@@ -423,7 +439,7 @@ def _assemble(cfg, rec, result: dict, sides: dict, micro: dict, recording: Path)
     zen = sides["zenoh"]
     for kind in zen.KINDS:
         samples[f"zenoh_{kind}"] = zen.ours[kind]
-    for name in _Probes.KEYS:
+    for name in sides["probes"].keys:
         samples[name] = sides["probes"].ages_us(name)
     samples.update(micro)
     stages = {name: percentiles(v) for name, v in samples.items()}
@@ -468,7 +484,10 @@ def _assemble(cfg, rec, result: dict, sides: dict, micro: dict, recording: Path)
         else float("nan")
     report = {
         "experiment": cfg.experiment.id, "duration_s": cfg.experiment.duration_s, "recording": str(recording),
-        "clock": "CLOCK_MONOTONIC of this machine for every process (no alignment needed)",
+        "clock": _clock_text(cfg.devices.remote, result.get("clocks", {})),
+        "alignment": {name: result.get("clocks", {}).get(name) for name in cfg.devices.remote},
+        "elsewhere": {name: "on another host: its loop's figures are in its node's log there"
+                      for name in cfg.devices.remote},
         "cpus": os.cpu_count(), "stages": stages, "baselines": baselines, "ratios": ratios, "loops": loops,
         "serial": {"pipeline_link": "paced" if cfg.link.paced else "unpaced", "baud": cfg.link.baudrate,
                    "wire_time_us": wire_us,
@@ -479,6 +498,19 @@ def _assemble(cfg, rec, result: dict, sides: dict, micro: dict, recording: Path)
     }
     report["goals"] = _goals(report)
     return BenchResult(report, samples)
+
+
+def _clock_text(remote: tuple[str, ...], clocks: dict) -> str:
+    """How the stages' times were aligned: one machine's clock, or the nodes' offset estimates."""
+    if not remote:
+        return "CLOCK_MONOTONIC of this machine for every process (no alignment needed)"
+    parts = []
+    for name in remote:
+        c = clocks.get(name)
+        parts.append(f"{name} {c['offset_ns'] / 1e9:+.6f} s +- {c['uncertainty_ns'] / 1e3:.0f} us "
+                     f"(lowest round trips of {c['pings']} pings)" if c else f"{name}: no estimate received")
+    return ("CLOCK_MONOTONIC of this host; the devices on other hosts stamp on the run's time base, each host's "
+            "clock shifted by its node's offset estimate (run's clock less the host's): " + "; ".join(parts))
 
 
 def _security_cost(cfg: ExperimentConfig, stages: dict, baselines: dict) -> dict:
@@ -514,6 +546,8 @@ def _goals(r: dict) -> dict:
         "cpu_total_at_most_0.6_core": (r["cpu"].get("total", nan), g["cpu_total_cores"] + 1e-9),
         "secured_bus_under_5pct_of_end_to_end": (r["security"]["fraction_of_end_to_end"], g["security_cost"]),
     }
+    if r.get("alignment"):  # devices on other hosts: this host's processes are not the pipeline's CPU
+        del out["cpu_total_at_most_0.6_core"]
     for name in ("puma", "two_link"):
         if name in loops:
             out[f"loop_lateness_{name}_p99_within_1.5x_probe"] = (ratios.get(f"loop_lateness_{name}", nan),
@@ -548,6 +582,9 @@ def print_table(report: dict, console=None) -> None:
                       f"(secured side bus less the open one); on the end-to-end path "
                       f"{sec['added_end_to_end_p50_us']:.0f} us of {sec['end_to_end_p50_us']:.0f} us p50 = "
                       f"{100 * sec['fraction_of_end_to_end']:.1f} %")
+    if report.get("alignment"):
+        console.print(f"clock: {report['clock']}")
+        console.print("not measured here: " + "; ".join(f"{k} {v}" for k, v in report["elsewhere"].items()))
     cpu = report.get("cpu", {})
     if cpu.get("per_process"):
         table = Table(title=f"CPU over the measured run ({cpu['seconds']:.1f} s): cores = CPU s per s")

@@ -527,7 +527,7 @@ def run_realtime(cfg: ExperimentConfig, seed: int = 0, recording: Path | None = 
     if failure is not None:
         raise failure
     return {"recording": str(recording), "loops": loops, "counters": counters, "faults": faults,
-            "cpu": cpu.report(),
+            "cpu": cpu.report(), "clocks": dict(clocks.estimates),
             "recorded_counts": dict(recorder.counts),
             "process_stats": process_stats}
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import time
@@ -101,13 +102,19 @@ def _judged(code: int, report: dict) -> None:
         assert code == 0 and report["verdict"] == "ok", (code, report["reasons"])
 
 
-def _start_two_hosts(tmp_path: Path, a: str, b: str, procs: list[Proc]) -> tuple[Proc, list[Proc], Path]:
-    """The run on A waiting for its robots, a node with a made-up password refused on B, then both robots'
-    nodes on B; (the run, the nodes, the run's folder)."""
+def _bench_args(out: Path, *extra: str) -> list[str]:
+    return ["rt_pipeline", "bench", "exp2_set1", "--duration", str(DURATION_S), "--quiet", "--out", str(out),
+            "--json", str(out / "bench.json"), *extra]
+
+
+def _start_two_hosts(tmp_path: Path, a: str, b: str, procs: list[Proc], command=_run_args
+                     ) -> tuple[Proc, list[Proc], Path]:
+    """The run (``command``: rtp run, or rtp bench) on A waiting for its robots, a node with a made-up password
+    refused on B, then both robots' nodes on B; (the run, the nodes, the run's folder)."""
     in_a, in_b = ("ip", "netns", "exec", a), ("ip", "netns", "exec", b)
     hub = f"tcp/{HOST_A}:{PORT}"
     out = tmp_path / "two_hosts"
-    run = Proc(_run_args(out, "--listen", hub, "--remote", "puma,two_link"), tmp_path / "run.log", in_a)
+    run = Proc(command(out, "--listen", hub, "--remote", "puma,two_link"), tmp_path / "run.log", in_a)
     procs.append(run)
     line = run.wait_line(f"rtp run: bus hub {hub}; bus secured (role files in ", 60)
     security = Path(line.split("role files in ")[1].split(")")[0])
@@ -212,3 +219,35 @@ def test_a_cut_link_between_the_hosts_ends_the_run_with_what_happened(tmp_path: 
         assert last > cut_ns - 200_000_000, (role, (cut_ns - last) / 1e6)
         own = read_recording(tmp_path / "node" / f"exp2_set1_{role}.mcap", skip=(FRAME_TOPIC,))
         assert own.complete and max(s["sample_time_ns"] for s in own.topics[f"rtp/{role}/state"]) > cut_ns
+
+
+def test_the_bench_across_hosts_aligns_the_stages_that_cross_by_the_nodes_clock_offsets(tmp_path: Path,
+                                                                                        two_hosts) -> None:
+    """rtp bench with the robots on the other host, whose clock is 1000 s ahead: the stages that cross (the
+    robots' truth to the run's host) are taken on the run's time base, which the nodes shift by their offset
+    estimates, and the report says so; what runs on the other host is not claimed as measured here."""
+    a, b, _ = two_hosts
+    procs: list[Proc] = []
+    try:
+        run, nodes, out = _start_two_hosts(tmp_path, a, b, procs, command=_bench_args)
+        code = run.wait(300)
+        for node in nodes:
+            assert node.wait(30) == 0, node.lines[-5:]
+    finally:
+        for p in procs:
+            p.end()
+    report = json.loads((out / "bench.json").read_text())
+    _judged(code, report)
+    for role in ("puma", "two_link"):
+        estimate = report["alignment"][role]
+        assert abs(estimate["offset_ns"] + CLOCK_OFFSET_S * 10**9) < 100_000, estimate
+        said = re.search(rf"{role} ([-+][0-9.]+) s \+- ([0-9]+) us", report["clock"])
+        assert said and abs(float(said[1]) + CLOCK_OFFSET_S) < 1e-4, report["clock"]
+        age = report["stages"][f"{role}_truth_age"]  # unaligned, this would be off by 1000 s
+        assert age["n"] > 100 and 0 < age["p50"] < 50_000, age
+        assert f"{role}_state_age" not in report["stages"]  # its 1 kHz state stays on its host
+        assert role not in report["loops"] and role not in report["cpu"]["per_process"]
+        assert not any(name.startswith(f"loop_lateness_{role}") for name in report["goals"])
+        assert "node's log" in report["elsewhere"][role]
+    assert "cpu_total_at_most_0.6_core" not in report["goals"]  # this host's processes are not all of it
+    assert report["stages"]["end_to_end"]["n"] >= 170 and report["fidelity"]
