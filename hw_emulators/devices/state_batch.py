@@ -16,8 +16,9 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
-#: samples per batch unless the config says otherwise (bus.state_batch): 10 ms of a 1 kHz stream
-DEFAULT_BATCH = 10
+#: samples per batch at most unless the config says otherwise (bus.state_batch): 50 ms of a 1 kHz stream, so that
+#: with a camera of 30 Hz the exposures' ends alone cut the batches (one payload per stream per frame)
+DEFAULT_BATCH = 50
 
 
 class StateBatcher:

@@ -8,7 +8,7 @@ role's user name and password), whose settings win over these (``rt_pipeline.rt.
 A device's loop never waits on the network. zenoh's BLOCK congestion control (the streams where nothing may be
 dropped: state, truth, velocities) makes ``put`` wait while the link's queue is full, for as long as a link is
 down; so a BLOCK stream's ``put`` only hands the payload to the session's ``Outbox``, whose thread does the
-waiting. The outbox holds up to ``OUTBOX_CAPACITY`` payloads (20 s of the robots' batched streams): a cut link
+waiting. The outbox holds up to ``OUTBOX_CAPACITY`` payloads (over a minute of the robots' batched streams): a cut link
 shorter than that loses nothing; past it, payloads are dropped and counted (``dropped``). DROP streams (frames,
 health) are put directly: zenoh drops rather than waits.
 """

@@ -266,9 +266,9 @@ class BusSection:
 
     hub: str = _f("tcp/127.0.0.1:0", doc="tcp/HOST:PORT; port 0 picks a free port (printed at start, stored in "
                                          "the run's config and recording)")
-    state_batch: int = _f(10, lo=1, hi=100, doc="ticks of the robots' 1 kHz state and truth streams sent in one "
-                          "message (every sample kept; a batch goes out at once when a camera exposure ends; "
-                          "1: every sample alone)")
+    state_batch: int = _f(50, lo=1, hi=100, doc="ticks of the robots' 1 kHz state and truth streams sent in one "
+                          "message at most (every sample kept; a batch goes out at once when a camera exposure "
+                          "ends, so at 30 Hz one goes out per frame; 1: every sample alone)")
     security: str = _f("run", doc="'run': the launcher is the bus's router and admits only the run's processes, "
                                   "each with a role's user name and password made fresh for the run and an "
                                   "access-control list (RUN_DIR/security/, files 0600); 'off': an open peer bus "
