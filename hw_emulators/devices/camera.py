@@ -42,7 +42,7 @@ from hw_emulators.scene.renderer import (
     unit_noise,
 )
 from rt_pipeline.errors import WireError
-from rt_pipeline.io import cache as disk_cache
+from rt_pipeline.rt import cache as disk_cache
 from rt_pipeline.rt.stats import Histogram
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.fault_schedule import SCENE_KINDS, parse_fault_schedule
@@ -171,7 +171,7 @@ class UnitNoise:
 
 
 def _kept_texture(scene: SceneModel) -> np.ndarray:
-    """The scene's table texture, from the disk cache (``io.cache``) or made and kept there."""
+    """The scene's table texture, from the disk cache (``rt.cache``) or made and kept there."""
     name = disk_cache.key("table texture", repr(scene))
     texture = disk_cache.read_pickle("texture", name)
     if not isinstance(texture, np.ndarray):

@@ -33,7 +33,7 @@ from hw_emulators.devices.serial_sender import SerialSender
 from hw_emulators.devices.state_batch import StateBatcher
 from hw_emulators.lab import LabSetup
 from hw_emulators.models import puma560
-from rt_pipeline.io import cache as disk_cache
+from rt_pipeline.rt import cache as disk_cache
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import CameraVelocity, encode_robot_state
 from rt_pipeline.wire.velocity_frame import encode
@@ -134,7 +134,7 @@ class PumaDevice:
 
 
 def _kept_plan(scenario, options, layout) -> CameraMotionPlan:
-    """The camera's motion plan for this scenario and lab, from the disk cache (``io.cache``) or planned and kept
+    """The camera's motion plan for this scenario and lab, from the disk cache (``rt.cache``) or planned and kept
     there (planning takes about 0.15 s)."""
     name = disk_cache.key("camera plan", repr(scenario), repr(options), repr(layout.camera_start.tolist()))
     plan = disk_cache.read_pickle("plan", name)

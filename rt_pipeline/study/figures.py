@@ -155,6 +155,7 @@ class FigureWorker:
     died, or the host cannot start it) the figure is drawn here instead. ``close()`` ends the worker."""
 
     def __init__(self) -> None:
+        # here, not at the top: only a command that draws a run's figure starts a worker
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
@@ -166,7 +167,7 @@ class FigureWorker:
             self._pool = None
 
     def plot(self, analysis: RunAnalysis, path: Path) -> Path:
-        from concurrent.futures.process import BrokenProcessPool
+        from concurrent.futures.process import BrokenProcessPool  # with the pool's own (see __init__)
 
         if self._pool is not None:
             try:
@@ -190,9 +191,9 @@ class FigureWorker:
 def _pyplot_ready() -> bool:
     """The worker's start: matplotlib, what a run's analysis unpickles into, and one small figure drawn (fonts
     and the Agg renderer loaded), so that the run's figure pays for none of them."""
-    import io
+    import io  # the worker's start only
 
-    import rt_pipeline.study.analysis  # noqa: F401  (RunAnalysis and what it holds)
+    import rt_pipeline.study.analysis  # noqa: F401  (RunAnalysis and what it holds: the worker unpickles it)
 
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(2, 2))

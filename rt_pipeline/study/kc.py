@@ -15,7 +15,7 @@
 Only the emulated camera can be calibrated by an emulated run: with another camera source (a real camera, a
 video, an external camera device) ``reestimated`` takes the configured ``K_c`` and says so (``KcChoice.note``).
 
-Cache: ``$RTP_CACHE_DIR/kc/KEY.json`` (default ``~/.cache/rt_pipeline``; ``io.cache``), one JSON file per key,
+Cache: ``$RTP_CACHE_DIR/kc/KEY.json`` (default ``~/.cache/rt_pipeline``; ``rt.cache``), one JSON file per key,
 written atomically; a file that cannot be read or written is recomputed, never an error.
 """
 
@@ -28,8 +28,8 @@ from pathlib import Path
 
 from rt_pipeline.errors import UserError
 from rt_pipeline.experiment.config import ExperimentConfig, load_config
-from rt_pipeline.io import cache
 from rt_pipeline.launch.lockstep import run_lockstep
+from rt_pipeline.rt import cache
 from rt_pipeline.study.analysis import kc_text
 from rt_pipeline.study.calibration_run import calibrate_recording, emulated_camera
 
@@ -73,7 +73,7 @@ def calibration_config(cfg: ExperimentConfig) -> ExperimentConfig:
 
 
 def cache_key(calibration: ExperimentConfig) -> str:
-    """The key (``io.cache.key``) of the calibration config (less the workstation's K_c) and of the code."""
+    """The key (``rt.cache.key``) of the calibration config (less the workstation's K_c) and of the code."""
     d = calibration.to_dict()
     d["camera"].pop("K_c", None)
     return cache.key(d)

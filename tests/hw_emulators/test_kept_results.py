@@ -10,7 +10,7 @@ import hw_emulators.devices.camera as camera_device
 import hw_emulators.devices.puma as puma_device
 from hw_emulators.scene.renderer import SceneModel, SceneRenderer, table_texture
 from rt_pipeline.experiment.config import load_config
-from rt_pipeline.io import cache
+from rt_pipeline.rt import cache
 from rt_pipeline.rt.lockstep import MemoryBus
 
 

@@ -8,7 +8,7 @@ import os
 import numpy as np
 import pytest
 
-from rt_pipeline.io import cache
+from rt_pipeline.rt import cache
 
 
 @pytest.fixture
