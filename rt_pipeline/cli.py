@@ -897,12 +897,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compare-lockstep", action="store_true",
                    help="after a real-time run, run the same config and seed in lockstep and print the sent-velocity "
                         "error and RMS per axis side by side (real-time fidelity)")
-    p.add_argument("--listen", metavar="ENDPOINT", type=_endpoint, default=None,
-                   help="the bus hub on this host's address, for devices on other hosts, e.g. tcp/192.0.2.1:7447 "
-                        "(default: bus.hub, loopback)")
-    p.add_argument("--remote", metavar="DEVICES", type=_device_names, default=(),
-                   help="devices that run on other hosts (rtp node) and join through --listen, e.g. puma,two_link; "
-                        "the run waits for them (needs a secured bus.security)")
+    _host_options(p, "the run waits for them (needs a secured bus.security)")
     p.add_argument("--live", metavar="HOST:PORT", nargs="?", const="127.0.0.1:8765", default=None,
                    help="serve the running experiment to Foxglove over its WebSocket protocol (default address "
                         "127.0.0.1:8765; port 0: any free one); a real-time run only")
@@ -939,12 +934,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="PNG of the latency distributions (default: in --out)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.add_argument("--accept-degraded", action="store_true", help=ACCEPT_HELP)
-    p.add_argument("--listen", metavar="ENDPOINT", type=_endpoint, default=None,
-                   help="the bus hub on this host's address, for devices on other hosts, e.g. tcp/192.0.2.1:7447 "
-                        "(default: bus.hub, loopback)")
-    p.add_argument("--remote", metavar="DEVICES", type=_device_names, default=(),
-                   help="devices that run on other hosts (rtp node) and join through --listen, e.g. puma,two_link; "
-                        "their stages are aligned by their nodes' clock offsets (default: none)")
+    _host_options(p, "their stages are aligned by their nodes' clock offsets")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("doctor", help="check this host for real-time runs: steal, idle states, PM QoS, "
@@ -1076,6 +1066,16 @@ def _integer(text: str, lo: int, hi: int) -> int:
     if not lo <= value <= hi:
         raise argparse.ArgumentTypeError(f"must be an integer from {lo} to {hi}, got {text!r}")
     return value
+
+
+def _host_options(p: argparse.ArgumentParser, remote_note: str) -> None:
+    """--listen and --remote: a run hosted here whose devices run elsewhere (rtp node)."""
+    p.add_argument("--listen", metavar="ENDPOINT", type=_endpoint, default=None,
+                   help="the bus hub on this host's address, for devices on other hosts, e.g. tcp/192.0.2.1:7447 "
+                        "(default: bus.hub, loopback)")
+    p.add_argument("--remote", metavar="DEVICES", type=_device_names, default=(),
+                   help="devices that run on other hosts (rtp node) and join through --listen, e.g. puma,two_link; "
+                        f"{remote_note} (default: none)")
 
 
 def _endpoint(text: str) -> str:
