@@ -749,7 +749,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     verdict = analysis.verdict
     print(verdict.text())
     if args.json:
-        _write_json(args.json, {**result.report, **verdict.to_dict(), "fidelity": fidelity, "figure": str(figure)})
+        _write_json(args.json, {**result.report, **verdict.to_dict(), "fidelity": fidelity, "figure": str(figure),
+                                "run": analysis.summary()})
         print(f"json: {args.json}")
     return _exit_status(verdict, args.accept_degraded)
 

@@ -7,8 +7,9 @@ velocity cable is the run's pty pair (a file both namespaces see, as a serial ca
 host has a clock of its own: a time namespace sets its CLOCK_MONOTONIC 1000 s ahead of the run's host's, and
 each node measures that offset before its device starts.
 
-Checked: the run ends as a one-host run of the same config and seed does (verdict, RMS within 2 cm per axis),
-each node's clock offset is the time namespace's within 100 us, and a node with a made-up password is refused
+Checked: the run (``rtp bench``'s, with its side measurements) ends as a one-host run of the same config and seed
+does (verdict, RMS within 2 cm per axis), each node's clock offset is the time namespace's within 100 us and the
+bench's stages that cross are aligned by it, and a node with a made-up password is refused
 at once (one line, exit 2). A cut of the link between the hosts (A's interface down for 1 s, then up) is found
 within the stale limits: the robots hold their arms, the run ends failed with a line that names the lost
 devices, and everything received before the cut is recorded, on each host. Each host records its own
@@ -137,21 +138,24 @@ def _start_two_hosts(tmp_path: Path, a: str, b: str, procs: list[Proc], command=
 
 
 def test_robots_on_another_host_give_the_one_host_result(tmp_path: Path, two_hosts) -> None:
+    """The run is rtp bench's (a run with its side measurements): its run's report, then what the bench says of
+    the stages that cross (below)."""
     a, b, _ = two_hosts
     procs: list[Proc] = []
     try:
-        run, nodes, out = _start_two_hosts(tmp_path, a, b, procs)
-        code = run.wait(240)
+        run, nodes, out = _start_two_hosts(tmp_path, a, b, procs, command=_bench_args)
+        code = run.wait(300)
         for node in nodes:
             assert node.wait(30) == 0, node.lines[-5:]  # the launcher's stop ended them
     finally:
         for p in procs:
             p.end()
-    report = json.loads((out / "report.json").read_text())
+    bench = json.loads((out / "bench.json").read_text())
+    report = bench["run"]
     _judged(code, report)
     assert report["frames"]["tracked"] >= 170  # 6 s at 30 Hz
     assert report["truth_source"] == "truth"  # the robots' state stayed on their host: against the true poses
-    run_log = out / "exp2_set1_realtime_seed0.mcap"
+    run_log = out / "exp2_set1_bench_seed0.mcap"
     rec = read_recording(run_log, skip=(FRAME_TOPIC,))
     for role in ("puma", "two_link"):  # each node found its host's offset, and said so with its uncertainty
         estimate = rec.run["clocks"][role]
@@ -188,6 +192,7 @@ def test_robots_on_another_host_give_the_one_host_result(tmp_path: Path, two_hos
                                   ("rtp/",))
     print(f"payloads a second: from the robots' host {crossing:.0f}, on the one-host bus {one_host_rate:.0f}")
     assert crossing < one_host_rate / 2, (crossing, one_host_rate)
+    _the_bench_aligns_the_stages_that_cross_by_the_nodes_clock_offsets(bench)
 
 
 def test_a_cut_link_between_the_hosts_ends_the_run_with_what_happened(tmp_path: Path, two_hosts) -> None:
@@ -221,23 +226,10 @@ def test_a_cut_link_between_the_hosts_ends_the_run_with_what_happened(tmp_path: 
         assert own.complete and max(s["sample_time_ns"] for s in own.topics[f"rtp/{role}/state"]) > cut_ns
 
 
-def test_the_bench_across_hosts_aligns_the_stages_that_cross_by_the_nodes_clock_offsets(tmp_path: Path,
-                                                                                        two_hosts) -> None:
+def _the_bench_aligns_the_stages_that_cross_by_the_nodes_clock_offsets(report: dict) -> None:
     """rtp bench with the robots on the other host, whose clock is 1000 s ahead: the stages that cross (the
     robots' truth to the run's host) are taken on the run's time base, which the nodes shift by their offset
     estimates, and the report says so; what runs on the other host is not claimed as measured here."""
-    a, b, _ = two_hosts
-    procs: list[Proc] = []
-    try:
-        run, nodes, out = _start_two_hosts(tmp_path, a, b, procs, command=_bench_args)
-        code = run.wait(300)
-        for node in nodes:
-            assert node.wait(30) == 0, node.lines[-5:]
-    finally:
-        for p in procs:
-            p.end()
-    report = json.loads((out / "bench.json").read_text())
-    _judged(code, report)
     for role in ("puma", "two_link"):
         estimate = report["alignment"][role]
         assert abs(estimate["offset_ns"] + CLOCK_OFFSET_S * 10**9) < 100_000, estimate

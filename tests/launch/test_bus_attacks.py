@@ -203,11 +203,18 @@ def _every_frame(run: dict) -> bool:
             and not any(run["degraded_frames"].values()))
 
 
-def test_forged_commands_poses_frames_and_stray_keys_are_refused_and_the_run_is_a_clean_one(tmp_path, clean):
+def test_forged_messages_on_the_bus_and_on_the_serial_line_are_refused_and_the_run_is_a_clean_one(tmp_path, clean):
+    """Both attackers in one run: forged commands, a replayed heartbeat, a pose and a frame an hour ahead and
+    stray keys on the open bus; line noise, a frame 2^30 ahead and one an hour ahead on the serial line."""
     attacked_path = tmp_path / "attacked.mcap"
-    attacker = _Attacker()
-    run_realtime(_config("off"), seed=1, recording=attacked_path, status=False, on_bus=attacker.attach)
-    assert attacker.sent.wait(10), "the attack was never sent"
+    bus_attacker, line_attacker = _Attacker(), _LineAttacker(attacked_path.with_suffix(""))
+
+    def attach(bus, hub: str) -> None:
+        bus_attacker.attach(bus, hub)
+        line_attacker.attach(bus, hub)
+
+    run_realtime(_config("off"), seed=1, recording=attacked_path, status=False, on_bus=attach)
+    assert bus_attacker.sent.wait(10) and line_attacker.sent.wait(10), "the attack was never sent"
     rec = read_recording(attacked_path, skip=(FRAME_TOPIC,))
     assert rec.run["security"] == "off"
     refused = rec.run["refused"]
@@ -219,23 +226,13 @@ def test_forged_commands_poses_frames_and_stray_keys_are_refused_and_the_run_is_
     assert refused["keys"] == {"rtp/intruder/x": STRAY}
     assert "rtp/intruder/x" not in rec.topics
     attacked = analyse(rec)
-    assert "refused, never used" in report_text(attacked)
-    _same_run(attacked, clean)
-
-
-def test_noise_and_forged_frames_on_the_serial_line_are_refused_and_the_run_is_a_clean_one(tmp_path, clean):
-    attacked_path = tmp_path / "line.mcap"
-    attacker = _LineAttacker(attacked_path.with_suffix(""))
-    run_realtime(_config("off"), seed=1, recording=attacked_path, status=False, on_bus=attacker.attach)
-    assert attacker.sent.wait(10), "the attack was never sent"
-    rec = read_recording(attacked_path, skip=(FRAME_TOPIC,))
-    attacked = analyse(rec)
     serial = attacked.serial
     # the noise, the seq 2^30 ahead, the frame an hour ahead of the stream's own clock: each dropped and counted,
     # none of them taking the sequence from the genuine frames
     assert serial["framing_errors"] >= 1 and serial["sequence_jumps"] == 1 and serial["time_jumps"] == 1, serial
     assert serial["reordered"] == serial["duplicates"] == serial["resyncs"] == 0, serial
-    assert "time jumps" in report_text(attacked)
+    text = report_text(attacked)
+    assert "refused, never used" in text and "time jumps" in text
     received = [r["v_c"] for r in rec.topics["rtp/workstation/velocity"]]
     assert (0.3, 0.0, 0.0) not in map(tuple, received) and (0.0, 0.3, 0.0) not in map(tuple, received)
     _same_run(attacked, clean)
