@@ -40,9 +40,12 @@ SEQ_MODULUS = 1 << 32
 MAX_SEQ_GAP = 3000
 #: frames in a row, consecutive among themselves, that make a jump a new start of the sender (a restart)
 RESYNC_RUN = 3
-#: the stream's own clock: a frame that follows the sequence is stamped at most this much per sequence number
-#: after the last accepted one (a sender of 1 Hz or faster) and at most this much before it; else a time jump
+#: the stream's own clock: a frame that follows the sequence is stamped at most this much per sequence number,
+#: plus ``MAX_SENDER_PAUSE_NS``, after the last accepted one (a sender of 1 Hz or faster, that may have stalled),
+#: and at most this much before it; else a time jump
 MAX_SAMPLE_INTERVAL_NS = 1_000_000_000
+#: the longest stall of a sender whose next frame still follows on its clock (as MAX_SEQ_GAP: 100 s)
+MAX_SENDER_PAUSE_NS = 100_000_000_000
 COUNTER_NAMES = ("frames_ok", "crc_errors", "framing_errors", "sequence_gaps", "duplicates", "reordered",
                  "sequence_jumps", "time_jumps", "resyncs", "non_finite", "out_of_range", "bytes_in")
 
@@ -104,8 +107,9 @@ class Decoder:
     over-long run without a delimiter), sequence_gaps (number of sequence numbers skipped), duplicates
     (the same sequence number again), reordered (older than the last one; dropped), sequence_jumps (more than
     ``MAX_SEQ_GAP`` ahead of the last one: a stray or forged frame; dropped), time_jumps (a seq that follows, but
-    a stamp more than ``MAX_SAMPLE_INTERVAL_NS`` per sequence step after the last accepted one, or more than it
-    before: a stray or forged frame; dropped, so that it cannot take the sequence from the genuine frames),
+    a stamp more than ``MAX_SENDER_PAUSE_NS`` + ``MAX_SAMPLE_INTERVAL_NS`` per sequence step after the last
+    accepted one, or more than ``MAX_SAMPLE_INTERVAL_NS`` before it: a stray or forged frame; dropped, so that it
+    cannot take the sequence from the genuine frames),
     resyncs (``RESYNC_RUN`` frames in a row, consecutive among themselves, that are older or jumped: a sender
     that restarted; the sequence starts again from the last of them, which is accepted), non_finite (a valid frame
     carrying NaN or Inf; dropped), out_of_range (a valid, finite frame with a component of v_c beyond
@@ -220,7 +224,8 @@ class Decoder:
         if step == 0:
             self.duplicates += 1
             return False
-        on_clock = -MAX_SAMPLE_INTERVAL_NS <= t_ns - self._last_t_ns <= step * MAX_SAMPLE_INTERVAL_NS
+        on_clock = -MAX_SAMPLE_INTERVAL_NS <= t_ns - self._last_t_ns <= step * MAX_SAMPLE_INTERVAL_NS \
+            + MAX_SENDER_PAUSE_NS
         if step <= MAX_SEQ_GAP and on_clock:
             self.sequence_gaps += step - 1
             self._last_seq, self._last_t_ns, self._run = seq, t_ns, 0

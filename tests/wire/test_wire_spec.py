@@ -380,6 +380,9 @@ def test_the_receiver_drops_and_counts_as_documented() -> None:
     stream = [lab_frame(9, hour, v, w), lab_frame(8, -2 * 10**9, v, w), lab_frame(8, 40, v, w), lab_frame(9, 73, v, w)]
     assert [s.seq for s in decoder.feed(b"".join(stream))] == [8, 9]
     assert (decoder.time_jumps, decoder.sequence_gaps, decoder.resyncs) == (2, 2, 0)
+    # a sender that stalled for 60 s goes on: its next frame follows on its clock
+    assert [s.seq for s in decoder.feed(lab_frame(10, 73 + 60 * 10**9, v, w))] == [10]
+    assert decoder.time_jumps == 2
 
 
 # -- bus messages ------------------------------------------------------------------------------------------------
