@@ -10,23 +10,30 @@ the same time and under the same load, side measurements:
 * the same bare puts through a secured side bus: a router process with user/password authentication and an
   access-control list between two authenticated clients, as a secured run's messages cross the launcher's
   router (``security``: what the secured bus adds on the end-to-end path);
-* a bare pseudo-terminal: a writer process on a raw pty, a blocking ``os.read`` here (the serial baseline);
+* a bare pseudo-terminal: a writer process on a raw pty, a blocking ``os.read`` at the other end (the serial
+  baseline);
 * a second serial link in the pacing the pipeline does not use (paced at the configured baud or unpaced), a
   pty relay as the launcher runs it, a sender process and a ``SerialReader``;
-* probes on the pipeline's own streams (``rtp/puma/velocity``, ``rtp/*/state``): sample time -> arrival here.
+* probes on the pipeline's own streams (``rtp/puma/velocity``, ``rtp/*/state``): sample time -> arrival in the
+  launcher.
+
+The side buses' receivers, the bare pty's reader and the second link run in a process of their own
+(``side_receivers``), so that the launcher's CPU (``cpu``: CPU seconds per second of the measured run, per
+process of the pipeline) is the pipeline's, not the bench's.
 
 Stages inside the pipeline come from the processes themselves: the frames' timestamps (exposure, received,
 track done, estimate published, all recorded in the estimates), the workstation's serial receive times and
 compute times, and each device's loop statistics (wake-up lateness and compute, printed when its loop ends).
-Every time is CLOCK_MONOTONIC of this one machine, so differences across processes need no alignment; with a
-device on another machine its clock would have to be aligned first (e.g. PTP, or NTP's offset), and the result
-says which clock each figure uses. All latencies are in microseconds: {n, p50, p90, p99, p999, max}.
+Every time is CLOCK_MONOTONIC of this one machine, so differences across processes need no alignment; a device
+on another host (``rtp node``) stamps on the run's time base by its node's clock-offset estimate, and the
+result says which clock each figure uses (``clock``, ``alignment``). All latencies are in microseconds: {n, p50, p90, p99, p999, max}.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import os
 import subprocess
 import sys
@@ -386,15 +393,15 @@ def run_bench(cfg: ExperimentConfig, out_dir: Path, seed: int = 0, status: bool 
     sides: dict = {}
 
     def attach(bus, _hub: str) -> None:
-        side_hub = f"tcp/127.0.0.1:{free_tcp_port()}"
-        sides["side_bus"] = Bus(BusConfig(listen=(side_hub,)))
-        sides["zenoh"] = _ZenohSide(sides["side_bus"])
-        sides["secured"] = _SecuredSide(run_dir / "side_security")
         sides["probes"] = _Probes(bus, cfg.devices.remote)
-        sides["publisher"] = subprocess.Popen([sys.executable, "-m", SIDE_PUBLISHER, "side-publisher", side_hub,
-                                               str(side_s + 3.0), *sides["secured"].publisher_args()])
-        sides["pty"] = _BarePty(side_s + 3.0)
-        sides["serial"] = _SideSerial(run_dir, side_s + 3.0, paced=not cfg.link.paced, baudrate=cfg.link.baudrate)
+        # the side baselines in a process of their own, so that the launcher's CPU is the pipeline's
+        sides["receivers"] = subprocess.Popen(
+            [sys.executable, "-m", SIDE_PUBLISHER, "side-receivers", str(run_dir), str(side_s + 3.0),
+             "paced" if not cfg.link.paced else "unpaced", str(cfg.link.baudrate)],
+            stdout=subprocess.PIPE, text=True)
+        ready = sides["receivers"].stdout.readline().strip() if sides["receivers"].stdout else ""
+        if ready != "READY":
+            raise LaunchError(f"rtp bench: the side measurements did not start (said {ready!r})")
         # the robots' loop with nothing in it, at their priority, under the same load (baselines.loop)
         sides["loop"] = run_probe_process(side_s, cfg.realtime.fifo_priority, cfg.realtime.cpu_latency_us)
 
@@ -405,11 +412,12 @@ def run_bench(cfg: ExperimentConfig, out_dir: Path, seed: int = 0, status: bool 
         result = run_realtime(cfg, seed=seed, recording=recording, status=status, on_bus=attach, kc=kc)
     finally:
         timer.cancel()
-        if "publisher" in sides:
-            _finish(sides["publisher"], 15.0)
-        for name in ("pty", "serial", "zenoh", "secured", "probes", "side_bus"):
-            if name in sides:
-                sides[name].close()
+        if "probes" in sides:
+            sides["probes"].close()
+        if "receivers" in sides:
+            _finish(sides["receivers"], 30.0)
+            with contextlib.suppress(OSError, ValueError):
+                sides["side"] = json.loads((run_dir / SIDE_SAMPLES).read_text())
         if "loop" in sides:
             sides["loop_probe"] = read_probe(sides["loop"], 30.0)
     return _assemble(cfg, read_recording(recording), result, sides, micro, recording)
@@ -432,13 +440,13 @@ def _assemble(cfg, rec, result: dict, sides: dict, micro: dict, recording: Path)
     ws = procs.get("workstation", {})
     pipeline_serial = "serial_velocity_paced" if cfg.link.paced else "serial_velocity"
     side_serial = "serial_velocity" if cfg.link.paced else "serial_velocity_paced"
+    side = sides.get("side") or _no_side_samples()
     samples[pipeline_serial] = list(ws.get("serial_us", []))
-    samples[side_serial] = sides["serial"].samples
+    samples[side_serial] = side["serial"]
     samples["track_compute"] = list(ws.get("track_us", []))
     samples["observer_step"] = list(ws.get("observer_us", []))
-    zen = sides["zenoh"]
-    for kind in zen.KINDS:
-        samples[f"zenoh_{kind}"] = zen.ours[kind]
+    for kind in _ZenohSide.KINDS:
+        samples[f"zenoh_{kind}"] = side["ours"][kind]
     for name in sides["probes"].keys:
         samples[name] = sides["probes"].ages_us(name)
     samples.update(micro)
@@ -456,18 +464,18 @@ def _assemble(cfg, rec, result: dict, sides: dict, micro: dict, recording: Path)
                        "lateness_p99_us": st["lateness_us"]["p99"]}
         if "render_us" in st:
             stages["render"] = st["render_us"]
-    secured = sides["secured"]
-    for kind in zen.KINDS:
-        samples[f"zenoh_secured_{kind}"] = secured.bare_us(kind)
+    kinds = _ZenohSide.KINDS
+    for kind in kinds:
+        samples[f"zenoh_secured_{kind}"] = side["secured"][kind]
         stages[f"zenoh_secured_{kind}"] = percentiles(samples[f"zenoh_secured_{kind}"])
-    baselines = {f"zenoh_{kind}": percentiles(zen.bare_us(kind)) for kind in zen.KINDS}
-    for kind in zen.KINDS:
+    baselines = {f"zenoh_{kind}": percentiles(side["bare"][kind]) for kind in kinds}
+    for kind in kinds:
         baselines[f"zenoh_secured_{kind}"] = baselines[f"zenoh_{kind}"]
-    baselines["pty"] = percentiles(sides["pty"].samples)
+    baselines["pty"] = percentiles(side["pty"])
     wire_us = wire_time_ns(ENCODED_FRAME_BYTES, cfg.link.baudrate) / 1e3
-    ratios = {f"zenoh_{k}": _ratio(stages[f"zenoh_{k}"], baselines[f"zenoh_{k}"]) for k in zen.KINDS}
+    ratios = {f"zenoh_{k}": _ratio(stages[f"zenoh_{k}"], baselines[f"zenoh_{k}"]) for k in kinds}
     ratios |= {f"zenoh_secured_{k}": _ratio(stages[f"zenoh_secured_{k}"], baselines[f"zenoh_{k}"])
-               for k in zen.KINDS}
+               for k in kinds}
     ratios["serial_velocity"] = _ratio(stages["serial_velocity"], baselines["pty"])
     ratios["serial_velocity_p99"] = _ratio(stages["serial_velocity"], baselines["pty"], "p99")
     probe = sides.get("loop_probe", {})
@@ -657,10 +665,48 @@ def plot(result: BenchResult, path: Path) -> Path:
     return path
 
 
+#: the side measurements' samples, written by the side-receivers process into the run's folder
+SIDE_SAMPLES = "side_samples.json"
+
+
+def _no_side_samples() -> dict:
+    empty = {k: [] for k in _ZenohSide.KINDS}
+    return {"ours": empty, "bare": empty, "secured": empty, "pty": [], "serial": []}
+
+
+def side_receivers(run_dir: Path, duration_s: float, paced: bool, baudrate: int) -> int:
+    """The side measurements of ``rtp bench`` in a process of their own: the open side bus (listening) and the
+    secured one (its router) with their receivers, the side publisher (started once they listen), the bare pty
+    and the second velocity link in the other pacing. Says READY on stdout once the receivers are up; after
+    ``duration_s`` writes every sample (us) to RUN_DIR/``SIDE_SAMPLES``."""
+    side_hub = f"tcp/127.0.0.1:{free_tcp_port()}"
+    side_bus = Bus(BusConfig(listen=(side_hub,)))
+    zen = _ZenohSide(side_bus)
+    secured = _SecuredSide(run_dir / "side_security")
+    publisher = subprocess.Popen([sys.executable, "-m", SIDE_PUBLISHER, "side-publisher", side_hub,
+                                  str(duration_s), *secured.publisher_args()])
+    pty = _BarePty(duration_s)
+    serial = _SideSerial(run_dir, duration_s, paced=paced, baudrate=baudrate)
+    print("READY", flush=True)
+    try:
+        _finish(publisher, duration_s + 15.0)
+    finally:
+        for part in (pty, serial, zen, secured):
+            part.close()
+        side_bus.close()
+    out = {"ours": zen.ours, "bare": {k: zen.bare_us(k) for k in zen.KINDS},
+           "secured": {k: secured.bare_us(k) for k in zen.KINDS}, "pty": pty.samples, "serial": serial.samples}
+    (run_dir / SIDE_SAMPLES).write_text(json.dumps(out))
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m rt_pipeline.launch.bench side-publisher HUB SECONDS [SECURED_HUB CLIENT_FILE]``: the side
-    publisher process of ``rtp bench``."""
+    publisher process of ``rtp bench``; ``... side-receivers RUN_DIR SECONDS paced|unpaced BAUD``: its side
+    measurements (``side_receivers``)."""
     args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) == 5 and args[0] == "side-receivers":
+        return side_receivers(Path(args[1]), float(args[2]), args[3] == "paced", int(args[4]))
     if len(args) == 3 and args[0] == "side-publisher":
         return side_publisher(args[1], float(args[2]))
     if len(args) == 5 and args[0] == "side-publisher":
