@@ -26,7 +26,8 @@ track done, estimate published, all recorded in the estimates), the workstation'
 compute times, and each device's loop statistics (wake-up lateness and compute, printed when its loop ends).
 Every time is CLOCK_MONOTONIC of this one machine, so differences across processes need no alignment; a device
 on another host (``rtp node``) stamps on the run's time base by its node's clock-offset estimate, and the
-result says which clock each figure uses (``clock``, ``alignment``). All latencies are in microseconds: {n, p50, p90, p99, p999, max}.
+result says which clock each figure uses (``clock``, ``alignment``). All latencies are in microseconds:
+{n, p50, p90, p99, p999, max}.
 """
 
 from __future__ import annotations
