@@ -172,12 +172,8 @@ class UnitNoise:
 
 def _kept_texture(scene: SceneModel) -> np.ndarray:
     """The scene's table texture, from the disk cache (``rt.cache``) or made and kept there."""
-    name = disk_cache.key("table texture", repr(scene))
-    texture = disk_cache.read_pickle("texture", name)
-    if not isinstance(texture, np.ndarray):
-        texture = table_texture(scene)
-        disk_cache.write_pickle("texture", name, texture)
-    return texture
+    return disk_cache.kept("texture", disk_cache.key("table texture", repr(scene)), lambda: table_texture(scene),
+                           np.ndarray)
 
 
 def sensor_model(cam: Mapping, seed: int = 0) -> SensorModel:

@@ -200,16 +200,17 @@ class LateTicks:
     def from_config(cls, config: Mapping, period_ns: int) -> LateTicks:
         return cls(str(config.get("realtime", {}).get("late_ticks", "replay")), period_ns)
 
-    def due(self, t_ns: int) -> range:
-        """The tick times to run now, oldest first, ending with t_ns."""
-        first = t_ns
+    def missed(self, t_ns: int) -> int:
+        """How many missed periods to run before the tick at t_ns (0 on time, and always with ``hold``): the
+        caller runs t_ns - k period for k = n .. 1, then t_ns."""
+        n = 0
         if self.replay and self.last_ns is not None:
-            missed = (t_ns - self.last_ns) // self.period_ns - 1
-            if 0 < missed < MAX_HELD_STEPS:
-                first = t_ns - missed * self.period_ns
-                self.replayed += missed
+            n = (t_ns - self.last_ns) // self.period_ns - 1
+            if not 0 < n < MAX_HELD_STEPS:
+                n = 0
+            self.replayed += n
         self.last_ns = t_ns
-        return range(first, t_ns + 1, self.period_ns)
+        return n
 
 
 @dataclass(frozen=True)

@@ -98,8 +98,11 @@ class PumaDevice:
     def step(self, t_ns: int) -> None:
         """The loop's tick at experiment time t_ns, after the periods it missed where they are replayed
         (``LateTicks``); messages carry the sender's clock, epoch_ns + t_ns."""
-        for t in self.late_ticks.due(t_ns):
-            self._tick(t)
+        missed = self.late_ticks.missed(t_ns)
+        while missed:  # no allocation on the tick's usual path
+            self._tick(t_ns - missed * self.period_ns)
+            missed -= 1
+        self._tick(t_ns)
 
     def _tick(self, t_ns: int) -> None:
         station = self.station
@@ -137,12 +140,9 @@ def _kept_plan(scenario, options, layout) -> CameraMotionPlan:
     """The camera's motion plan for this scenario and lab, from the disk cache (``rt.cache``) or planned and kept
     there (planning takes about 0.15 s)."""
     name = disk_cache.key("camera plan", repr(scenario), repr(options), repr(layout.camera_start.tolist()))
-    plan = disk_cache.read_pickle("plan", name)
-    if not isinstance(plan, CameraMotionPlan):
-        plan = plan_camera_motion(scenario.twist, scenario.duration_s, layout.camera_start,
-                                  puma560.DOWNWARD_START_Q, options.tool_nominal, dt=options.dt)
-        disk_cache.write_pickle("plan", name, plan)
-    return plan
+    return disk_cache.kept("plan", name, lambda: plan_camera_motion(
+        scenario.twist, scenario.duration_s, layout.camera_start, puma560.DOWNWARD_START_Q, options.tool_nominal,
+        dt=options.dt), CameraMotionPlan)
 
 
 def warm_up() -> None:

@@ -62,8 +62,11 @@ class TwoLinkDevice:
     def step(self, t_ns: int) -> None:
         """The loop's tick at experiment time t_ns, after the periods it missed where they are replayed
         (``LateTicks``)."""
-        for t in self.late_ticks.due(t_ns):
-            self._tick(t)
+        missed = self.late_ticks.missed(t_ns)
+        while missed:  # no allocation on the tick's usual path
+            self._tick(t_ns - missed * self.period_ns)
+            missed -= 1
+        self._tick(t_ns)
 
     def _tick(self, t_ns: int) -> None:
         stamp = self.epoch_ns + t_ns

@@ -441,7 +441,10 @@ def _assemble(cfg, rec, result: dict, sides: dict, micro: dict, recording: Path)
     ws = procs.get("workstation", {})
     pipeline_serial = "serial_velocity_paced" if cfg.link.paced else "serial_velocity"
     side_serial = "serial_velocity" if cfg.link.paced else "serial_velocity_paced"
-    side = sides.get("side") or _no_side_samples()
+    side = sides.get("side")
+    if side is None:  # no baselines: no ratio could be honest
+        raise LaunchError(f"rtp bench: the side measurements wrote no samples ({recording.with_suffix('')}/"
+                          f"{SIDE_SAMPLES}); the run's recording is kept: {recording}")
     samples[pipeline_serial] = list(ws.get("serial_us", []))
     samples[side_serial] = side["serial"]
     samples["track_compute"] = list(ws.get("track_us", []))
@@ -668,11 +671,6 @@ def plot(result: BenchResult, path: Path) -> Path:
 
 #: the side measurements' samples, written by the side-receivers process into the run's folder
 SIDE_SAMPLES = "side_samples.json"
-
-
-def _no_side_samples() -> dict:
-    empty = {k: [] for k in _ZenohSide.KINDS}
-    return {"ours": empty, "bare": empty, "secured": empty, "pty": [], "serial": []}
 
 
 def side_receivers(run_dir: Path, duration_s: float, paced: bool, baudrate: int) -> int:

@@ -15,8 +15,11 @@ import json
 import os
 import pickle
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
+
+T = TypeVar("T")
 
 CACHE_ENV = "RTP_CACHE_DIR"
 _CODE_ROOTS = (Path(__file__).resolve().parents[1], Path(__file__).resolve().parents[2] / "hw_emulators")
@@ -67,6 +70,15 @@ def read_pickle(kind: str, name: str) -> Any | None:
 
 def write_pickle(kind: str, name: str, value: Any) -> None:
     _write(kind, f"{name}.pickle", pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL))
+
+
+def kept(kind: str, name: str, make: Callable[[], T], of_type: type) -> T:
+    """The object kept under ``name`` if it is an ``of_type``, else ``make()``, kept there for next time."""
+    value = read_pickle(kind, name)
+    if not isinstance(value, of_type):
+        value = make()
+        write_pickle(kind, name, value)
+    return value
 
 
 def _write(kind: str, filename: str, data: bytes) -> None:
