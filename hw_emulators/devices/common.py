@@ -213,6 +213,24 @@ class LateTicks:
         return n
 
 
+class ReplayingTicks:
+    """Mixin of a robot device with ``late_ticks`` (``LateTicks``), ``period_ns`` and ``_tick(t_ns)``: ``step``
+    runs the periods its loop missed, where they are replayed, then the tick at t_ns."""
+
+    late_ticks: LateTicks
+    period_ns: int
+
+    def _tick(self, t_ns: int) -> None: ...
+
+    def step(self, t_ns: int) -> None:
+        """The loop's tick at experiment time t_ns, after the missed periods ``late_ticks`` replays."""
+        missed = self.late_ticks.missed(t_ns)
+        while missed:  # no allocation on the tick's usual path
+            self._tick(t_ns - missed * self.period_ns)
+            missed -= 1
+        self._tick(t_ns)
+
+
 @dataclass(frozen=True)
 class HostOptions:
     """A device process's real-time set-up (``rt_pipeline.rt.host``): the PM QoS CPU latency held for the loop

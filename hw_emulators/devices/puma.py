@@ -23,6 +23,7 @@ from hw_emulators.control.puma_station import PumaStation, PumaStationConfig
 from hw_emulators.devices.common import (
     HostOptions,
     LateTicks,
+    ReplayingTicks,
     device_arguments,
     fifo_priority,
     join_bus,
@@ -53,7 +54,7 @@ class SerialFrames:
         self.sent += 1
 
 
-class PumaDevice:
+class PumaDevice(ReplayingTicks):
     """The PUMA's 1 kHz loop as a device component (see ``hw_emulators.devices.common``)."""
 
     name = "puma"
@@ -95,16 +96,8 @@ class PumaDevice:
         if self.station is not None:
             self.station.begin_controlled_stop(t_ns / 1e9)
 
-    def step(self, t_ns: int) -> None:
-        """The loop's tick at experiment time t_ns, after the periods it missed where they are replayed
-        (``LateTicks``); messages carry the sender's clock, epoch_ns + t_ns."""
-        missed = self.late_ticks.missed(t_ns)
-        while missed:  # no allocation on the tick's usual path
-            self._tick(t_ns - missed * self.period_ns)
-            missed -= 1
-        self._tick(t_ns)
-
     def _tick(self, t_ns: int) -> None:
+        """One control tick at experiment time t_ns; messages carry the sender's clock, epoch_ns + t_ns."""
         station = self.station
         station.update(t_ns / 1e9)
         stamp = self.epoch_ns + t_ns

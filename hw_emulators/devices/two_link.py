@@ -17,6 +17,7 @@ from hw_emulators.control.two_link_station import TwoLinkStation, TwoLinkStation
 from hw_emulators.devices.common import (
     HostOptions,
     LateTicks,
+    ReplayingTicks,
     device_arguments,
     fifo_priority,
     join_bus,
@@ -31,7 +32,7 @@ from rt_pipeline.wire.messages import encode_robot_state
 IDENTITY = (1.0, 0.0, 0.0, 0.0)
 
 
-class TwoLinkDevice:
+class TwoLinkDevice(ReplayingTicks):
     """The two-link's 1 kHz loop as a device component (see ``hw_emulators.devices.common``)."""
 
     name = "two_link"
@@ -58,15 +59,6 @@ class TwoLinkDevice:
         """The supervisor is gone: the arm decelerates to rest and holds (``StationBook.begin_stop``)."""
         if self.station is not None:
             self.station.begin_controlled_stop(t_ns / 1e9)
-
-    def step(self, t_ns: int) -> None:
-        """The loop's tick at experiment time t_ns, after the periods it missed where they are replayed
-        (``LateTicks``)."""
-        missed = self.late_ticks.missed(t_ns)
-        while missed:  # no allocation on the tick's usual path
-            self._tick(t_ns - missed * self.period_ns)
-            missed -= 1
-        self._tick(t_ns)
 
     def _tick(self, t_ns: int) -> None:
         stamp = self.epoch_ns + t_ns
