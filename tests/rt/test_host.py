@@ -52,17 +52,24 @@ import os, subprocess, sys, threading
 from rt_pipeline.rt.host import NiceRequest
 if len(sys.argv) > 1:
     os.setuid(65534)  # nobody: no privilege to lower a nice value
+def nices():  # of the threads there are: a joined thread may still be leaving /proc/self/task
+    out = set()
+    for t in os.listdir("/proc/self/task"):
+        try:
+            out.add(os.getpriority(os.PRIO_PROCESS, int(t)))
+        except ProcessLookupError:
+            pass
+    return sorted(out)
 before = threading.Event(); done = threading.Event()
 started = threading.Thread(target=lambda: (before.set(), done.wait()), daemon=True)
 started.start(); before.wait()
 with NiceRequest(-5) as request:
-    tids = os.listdir("/proc/self/task")
-    values = sorted({os.getpriority(os.PRIO_PROCESS, int(t)) for t in tids})
+    values = nices()
     child = subprocess.run(["cut", "-d", " ", "-f", "19", "/proc/self/stat"], capture_output=True,
                            text=True).stdout.strip()  # field 19: the nice value cut inherited
     print(request.active, values, child, repr(request.note))
 done.set(); started.join()
-print(sorted({os.getpriority(os.PRIO_PROCESS, int(t)) for t in os.listdir("/proc/self/task")}))
+print(nices())
 """
 
 
