@@ -13,7 +13,9 @@ bench's stages that cross are aligned by it, and a node with a made-up password 
 at once (one line, exit 2). A cut of the link between the hosts (A's interface down for 1 s, then up) is found
 within the stale limits: the robots hold their arms, the run ends failed with a line that names the lost
 devices, and everything received before the cut is recorded, on each host. Each host records its own
-devices' 1 kHz state (``rtp node``'s log), which does not cross; ``rtp report`` merges the logs."""
+devices' 1 kHz state (``rtp node``'s log), which does not cross; ``rtp report`` merges the logs. What crosses
+between the hosts, both ways, is under a tenth of the payloads a second of the one-host bus sending each 1 kHz
+sample as its own payload, and under the one-host bus with its batches."""
 
 from __future__ import annotations
 
@@ -88,12 +90,22 @@ def _run_args(out: Path, *extra: str) -> list[str]:
             "--json", str(out / "report.json"), *extra]
 
 
-def _payload_rate(rec, prefixes: tuple[str, ...]) -> float:
-    """Payloads a second on the topics under ``prefixes``: the recorder splits a batch into its samples, all
-    with the batch's log time, so a payload is a distinct log time of a topic."""
-    payloads = sum(len(set(rec.log_times[t])) for t in rec.topics if t.startswith(prefixes))
-    every = [t for times in rec.log_times.values() for t in times]
-    return payloads / ((max(every) - min(every)) / 1e9)
+#: what crosses between the hosts: the robots' streams to the run's host, the launcher's to the robots' host
+CROSSING = ("rtp/puma/", "rtp/two_link/", "rtp/launcher/")
+
+
+def _rate(rec, prefixes: tuple[str, ...], samples: bool = False) -> float:
+    """Payloads (or, with ``samples``, the samples in them) a second on the topics under ``prefixes``, over the
+    run (first to last estimate). The recorder splits a batch into its samples, all with the batch's log time,
+    so a payload is a distinct log time of a topic."""
+    estimates = rec.log_times["rtp/observer/estimate"]
+    lo, hi = min(estimates), max(estimates)
+    count = 0
+    for topic in rec.topics:
+        if topic.startswith(prefixes):
+            times = [t for t in rec.log_times[topic] if lo <= t <= hi]
+            count += len(times) if samples else len(set(times))
+    return count / ((hi - lo) / 1e9)
 
 
 def _judged(code: int, report: dict) -> None:
@@ -175,7 +187,7 @@ def test_robots_on_another_host_give_the_one_host_result(tmp_path: Path, two_hos
                  "--out", str(tmp_path / "merged"), "--accept-degraded"]) == 0
     merged = json.loads(merged_json.read_text())
     assert merged["truth_source"] == "state"
-    crossing = _payload_rate(rec, ("rtp/puma/", "rtp/two_link/"))
+    crossing = _rate(rec, CROSSING)
     one_host = tmp_path / "one_host"
     single = Proc(_run_args(one_host), tmp_path / "one_host.log")
     try:
@@ -188,10 +200,11 @@ def test_robots_on_another_host_give_the_one_host_result(tmp_path: Path, two_hos
         for axis in "xyz":
             assert abs(result["rms_m"][axis] - expected["rms_m"][axis]) < 0.02, (axis, result["rms_m"],
                                                                                 expected["rms_m"])
-    one_host_rate = _payload_rate(read_recording(one_host / "exp2_set1_realtime_seed0.mcap", skip=(FRAME_TOPIC,)),
-                                  ("rtp/",))
-    print(f"payloads a second: from the robots' host {crossing:.0f}, on the one-host bus {one_host_rate:.0f}")
-    assert crossing < one_host_rate / 2, (crossing, one_host_rate)
+    one_host_rec = read_recording(one_host / "exp2_set1_realtime_seed0.mcap", skip=(FRAME_TOPIC,))
+    batched, unbatched = _rate(one_host_rec, ("rtp/",)), _rate(one_host_rec, ("rtp/",), samples=True)
+    print(f"payloads a second: between the hosts {crossing:.0f}; on the one-host bus {batched:.0f}, "
+          f"{unbatched:.0f} with one sample a payload")
+    assert crossing < unbatched / 10 and crossing < batched, (crossing, batched, unbatched)
     _the_bench_aligns_the_stages_that_cross_by_the_nodes_clock_offsets(bench)
 
 
