@@ -319,9 +319,18 @@ class CameraDevice:
         self.next_frame = oldest
         self._render(self.epoch_ns + oldest * fp)
 
+    def _posed_ns(self) -> int | None:
+        """The time up to which the poses a frame needs have arrived: the camera's, and the marker's when the
+        target moves (its two-link arm's batches may come a little after the PUMA's); None before any."""
+        newest = self._camera.newest_ns
+        if newest is not None and self.moving:
+            target = self._target.newest_ns
+            newest = None if target is None else min(newest, target)
+        return newest
+
     def _posed_frame(self, half_ns: int) -> int:
         """The newest frame whose poses over its whole exposure have arrived (-1 for none yet)."""
-        newest = self._camera.newest_ns
+        newest = self._posed_ns()
         return -1 if newest is None else (newest - self.epoch_ns - half_ns) // self.frame_period_ns
 
     def finish(self) -> None:
@@ -337,8 +346,7 @@ class CameraDevice:
         """Real time: poll the truth queue (every 0.2 ms, up to ``pose_wait_s``) until the pose at the end of
         the exposure is in, so a frame goes out as soon as it can be rendered."""
         deadline = time.monotonic() + self.pose_wait_s
-        while self._camera.newest_ns is not None and self._camera.newest_ns < needed_ns \
-                and time.monotonic() < deadline:
+        while (self._posed_ns() or 0) < needed_ns and time.monotonic() < deadline:
             time.sleep(0.0002)
             self._drain()
 

@@ -98,6 +98,28 @@ def test_a_camera_stepped_every_millisecond_renders_every_frame(camera):
     assert _seqs(frames) == list(range(8)) and cam.dropped == 0 and cam.late_poses == 0
 
 
+def test_with_a_moving_target_a_frame_waits_for_the_marker_over_its_exposure_too():
+    """The two-link arm's batch may come after the PUMA's: a frame rendered without it would draw the marker
+    where it was at the batch before (and differ from run to run with the arrival order)."""
+    bus = MemoryBus()
+    cam = CameraDevice(load_config("exp2_set1").to_dict(), bus)
+    frames = bus.subscribe_fifo(keys.CAMERA_FRAME, 4096)
+    camera_poses, target = _Poses(bus), _Poses(bus)
+    target.pub = bus.publisher(keys.TWO_LINK_TRUTH)
+    fp, half = cam.frame_period_ns, round(cam.sensor.exposure_s * 1e9 / 2)
+    end = 2 * fp + half
+    camera_poses.until(end + MS)
+    target.until(end - 3 * MS)  # frames 0 and 1 have their marker; frame 2's exposure has not all of it
+    cam.step(end + MS // 3)
+    assert _seqs(frames) == [0]  # one frame a tick: the backlog first
+    cam.step(end + MS // 3)
+    cam.step(end + MS // 3)
+    assert _seqs(frames) == [1] and cam.late_poses == 0  # frame 2 waits
+    target.until(end + MS)
+    cam.step(end + 2 * MS)
+    assert _seqs(frames) == [2] and cam.late_poses == 0
+
+
 def test_the_camera_reports_its_dropped_frames_as_missed(camera):
     cam, _, _ = camera
     stats = LoopStats(ticks=100, missed=7)
