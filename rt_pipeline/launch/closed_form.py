@@ -22,6 +22,7 @@ from rt_pipeline.core.observers.interface import Estimator, ObserverStatus
 from rt_pipeline.errors import ConfigError
 from rt_pipeline.experiment.config import ExperimentConfig
 from rt_pipeline.experiment.estimators import make_estimator
+from rt_pipeline.rt import cache as disk_cache
 
 
 def make_camera(cfg: ExperimentConfig) -> syn.CameraTrajectory:
@@ -178,7 +179,13 @@ def predict_convergence(cfg: ExperimentConfig) -> ConvergencePrediction:
     and intrinsics mismatch (``run_synthetic``, seed 0), over the run's duration (at most
     ``PREDICTION_HORIZON_S``): how fast the configured velocities make the depth observable. Raises
     ``EstimatorUnavailableError`` where the default estimator cannot be built for the config, ``ConfigError`` where
-    the target does not stay in front of the camera."""
+    the target does not stay in front of the camera. Kept on disk under the config and the code (``rt.cache``):
+    a moving target's path alone takes about a second to integrate."""
+    name = disk_cache.key("convergence prediction", cfg.to_dict())
+    return disk_cache.kept("prediction", name, lambda: _predict_convergence(cfg), ConvergencePrediction)
+
+
+def _predict_convergence(cfg: ExperimentConfig) -> ConvergencePrediction:
     duration = cfg.experiment.duration_s
     horizon = min(duration, PREDICTION_HORIZON_S)
     short = _with_duration(cfg, horizon)

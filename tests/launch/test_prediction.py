@@ -32,3 +32,22 @@ def test_a_crawling_camera_makes_the_depth_too_weakly_observable() -> None:
 def test_a_camera_driven_through_the_table_is_refused() -> None:
     with pytest.raises(ConfigError, match="camera_motion"):
         predict_convergence(_moving((0.0, 0.0, 0.2)))  # 0.8 m above the table, 1.8 m in 9 s
+
+
+def test_a_prediction_is_kept_on_disk_under_its_config(tmp_path, monkeypatch) -> None:
+    from rt_pipeline.launch import closed_form
+
+    monkeypatch.setenv("RTP_CACHE_DIR", str(tmp_path))
+    cfg, other = load_config("exp1_set1"), _moving((0.02, 0.04, 0.0))
+    predict_convergence.cache_clear()  # what earlier tests predicted was kept in another folder
+    first = predict_convergence(cfg)
+    predict_convergence.cache_clear()  # as a new command: only the disk holds it now
+
+    def not_again(_cfg):
+        raise AssertionError("predicted again")
+
+    monkeypatch.setattr(closed_form, "_predict_convergence", not_again)
+    assert predict_convergence(cfg) == first
+    with pytest.raises(AssertionError, match="predicted again"):  # another config is not served the kept one
+        predict_convergence(other)
+    predict_convergence.cache_clear()

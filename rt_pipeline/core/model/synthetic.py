@@ -264,9 +264,11 @@ class CameraAxisMotion(PointMotion):
         def pdot(t: float) -> Array:
             return camera.pose(t)[0] @ ex * speed(t)
 
-        for k in range(n - 1):
-            t = k * dt
-            self._p[k + 1] = self._p[k] + dt / 6.0 * (pdot(t) + 4.0 * pdot(t + 0.5 * dt) + pdot(t + dt))
+        start = pdot(0.0)
+        for k in range(n - 1):  # Simpson's rule per step; a step's end is the next one's start
+            end = pdot((k + 1) * dt)
+            self._p[k + 1] = self._p[k] + dt / 6.0 * (start + 4.0 * pdot((k + 0.5) * dt) + end)
+            start = end
 
     def position(self, t: float, camera: CameraTrajectory) -> Array:
         k = min(int(t / self.dt), self._p.shape[0] - 2)
