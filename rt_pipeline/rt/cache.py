@@ -1,4 +1,5 @@
-"""Results worth keeping between commands, on disk: a calibration's Kc, a camera motion's plan, a table's texture.
+"""Results worth keeping between commands, on disk: a calibration's Kc, a camera motion's plan, a table's texture,
+a run's convergence prediction.
 
 Each is a file ``$RTP_CACHE_DIR/KIND/KEY.EXT`` (default ``~/.cache/rt_pipeline``), written once to a temporary
 file and renamed into place, so that a reader finds a whole file or none. A key is the sha256 of what the result
