@@ -38,6 +38,7 @@ class _Run:
              "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
         self.pgid = self.popen.pid
         self.stdout = self.stderr = ""
+        self.left: list[str] = []  # what was still running when wait_group_gone gave up
 
     def group(self) -> list[int]:
         """PIDs of the run's process group still alive (zombies left out)."""
@@ -71,14 +72,22 @@ class _Run:
         raise AssertionError("the run never got going")
 
     def wait_group_gone(self, timeout_s: float) -> float:
-        """Seconds until every process of the group has gone (``timeout_s`` + 1 if some are still there)."""
+        """Seconds until every process of the group has gone (``timeout_s`` + 1 if some are still there: they
+        are in ``left``, by command line)."""
         start = time.monotonic()
         while time.monotonic() - start < timeout_s + 1.0:
             self.popen.poll()
             if not self.group():
                 return time.monotonic() - start
             time.sleep(0.01)
+        self.left = [self._cmdline(pid) for pid in self.group()]
         return timeout_s + 1.0
+
+    @staticmethod
+    def _cmdline(pid: int) -> str:
+        with contextlib.suppress(OSError):
+            return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()[:120]
+        return str(pid)
 
     def communicate(self) -> str:
         with contextlib.suppress(subprocess.TimeoutExpired):
@@ -117,7 +126,7 @@ def test_ctrl_c_to_the_process_group_stops_every_process_within_2_s_with_the_rec
     os.killpg(run.pgid, signal.SIGINT)  # what a terminal sends on Ctrl-C
     gone_s = run.wait_group_gone(END_WITHIN_S)
     stderr = run.communicate()
-    assert gone_s < END_WITHIN_S, (gone_s, stderr)
+    assert gone_s < END_WITHIN_S, (gone_s, run.left, stderr)
     assert run.popen.returncode != 0
     assert "interrupted (Ctrl-C)" in stderr
     assert "Traceback" not in stderr, stderr
@@ -153,7 +162,7 @@ def test_a_stopped_launcher_ends_the_run_with_a_verdict_that_says_so(started):
     os.kill(run.popen.pid, signal.SIGCONT)
     gone_s = run.wait_group_gone(END_WITHIN_S)
     stderr = run.communicate()
-    assert gone_s < END_WITHIN_S, (gone_s, stderr)
+    assert gone_s < END_WITHIN_S, (gone_s, run.left, stderr)
     assert run.popen.returncode != 0
     assert "stalled" in stderr or "held" in stderr, stderr
     rec = read_recording(run.out / RECORDING)
@@ -170,7 +179,7 @@ def test_a_killed_recorder_ends_the_run_at_once_with_one_line(started):
     os.kill(recorder, signal.SIGKILL)
     gone_s = run.wait_group_gone(END_WITHIN_S)
     stderr = run.communicate()
-    assert gone_s < END_WITHIN_S, (gone_s, stderr)
+    assert gone_s < END_WITHIN_S, (gone_s, run.left, stderr)
     assert run.popen.returncode != 0
     assert "Traceback" not in stderr, stderr
     lines = [line for line in stderr.splitlines() if line.startswith("rtp run: the recorder")]
