@@ -722,7 +722,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.duration is not None and args.duration > cfg.experiment.duration_s:
         cfg = long_run_config(cfg, args.duration)  # the set's motion would carry the target out of view
         print(f"{cfg.experiment.id}: longer than the set ({args.duration:g} s): the camera's twist is swung about "
-              "zero so the target stays in view", flush=True)
+              "zero so the target stays in view; the depth is unobservable around each reversal of the camera's "
+              "velocity, so this run's RMS is no match for the thesis's tables (its fidelity to lockstep is)",
+              flush=True)
     else:
         cfg = _with_duration(cfg, args.duration)
     one_host = cfg

@@ -60,6 +60,9 @@ def fault_schedule(duration_s: float, rng: np.random.Generator) -> str:
 def long_run_config(cfg: ExperimentConfig, duration_s: float) -> ExperimentConfig:
     """The set's config for a run longer than the set: the camera's twist swung about zero (amplitude = the
     set's nominal, period 12 s) so the camera and the target stay in each other's view however long the run.
+    Around each reversal of the camera's velocity the depth is unobservable and the estimate drifts, so a long
+    run's RMS is no match for the set's thesis table (with a moving target, the camera's y velocity alone makes
+    the depth observable); real time and lockstep of one long run remain comparable.
     An lmi estimator becomes the thesis's (the set's printed K and Y): a twist about zero has no nominal parallax
     to design gains for."""
     cm = cfg.camera_motion
