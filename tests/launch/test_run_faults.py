@@ -85,8 +85,9 @@ class _Run:
 
     @staticmethod
     def _cmdline(pid: int) -> str:
+        """The process's module and first argument (``-m rt_pipeline run``, ``-m hw_emulators.devices.camera``)."""
         with contextlib.suppress(OSError):
-            return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()[:120]
+            return " ".join(Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")[1:4])
         return str(pid)
 
     def communicate(self) -> str:
