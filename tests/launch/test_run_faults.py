@@ -26,6 +26,12 @@ END_WITHIN_S = 2.0  # the issue's bound for every fault of the run
 FLUSH_S = 1.0  # the recorder's flush interval: at most this much before a fault may be lost
 
 
+def _as_from_a_terminal() -> None:
+    """SIGINT at its default, as in a job a terminal starts: a test run from a background job of a shell without
+    job control inherits SIGINT ignored (POSIX), and so would the run, which Ctrl-C then could not stop."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class _Run:
     """`python -m rt_pipeline run SET` in a new session (its own process group), ended by its PIDs however the
     test goes."""
@@ -35,7 +41,8 @@ class _Run:
         self.run_dir = out / RECORDING.removesuffix(".mcap")
         self.popen = subprocess.Popen(
             [sys.executable, "-m", "rt_pipeline", "run", SET, "--duration", str(duration_s), "--out", str(out),
-             "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+             "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+            preexec_fn=_as_from_a_terminal)
         self.pgid = self.popen.pid
         self.stdout = self.stderr = ""
         self.left: list[str] = []  # what was still running when wait_group_gone gave up
