@@ -26,6 +26,13 @@ END_WITHIN_S = 2.0  # the issue's bound for every fault of the run
 FLUSH_S = 1.0  # the recorder's flush interval: at most this much before a fault may be lost
 
 
+def _argv(pid: int) -> list[str]:
+    """A process's command line ([] once it has gone)."""
+    with contextlib.suppress(OSError):
+        return Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
+    return []
+
+
 def _as_from_a_terminal() -> None:
     """SIGINT at its default, as in a job a terminal starts: a test run from a background job of a shell without
     job control inherits SIGINT ignored (POSIX), and so would the run, which Ctrl-C then could not stop."""
@@ -61,9 +68,8 @@ class _Run:
 
     def pid_of(self, module: str) -> int:
         for pid in self.group():
-            with contextlib.suppress(OSError):
-                if module in (Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()):
-                    return pid
+            if module in " ".join(_argv(pid)):
+                return pid
         raise AssertionError(f"no {module} process in the run's group")
 
     def wait_running(self, after_s: float = 2.0, timeout_s: float = 90.0) -> None:
@@ -80,22 +86,15 @@ class _Run:
 
     def wait_group_gone(self, timeout_s: float) -> float:
         """Seconds until every process of the group has gone (``timeout_s`` + 1 if some are still there: they
-        are in ``left``, by command line)."""
+        are in ``left``, by module)."""
         start = time.monotonic()
         while time.monotonic() - start < timeout_s + 1.0:
             self.popen.poll()
             if not self.group():
                 return time.monotonic() - start
             time.sleep(0.01)
-        self.left = [self._cmdline(pid) for pid in self.group()]
+        self.left = [" ".join(_argv(pid)[1:4]) or str(pid) for pid in self.group()]  # "-m rt_pipeline run"
         return timeout_s + 1.0
-
-    @staticmethod
-    def _cmdline(pid: int) -> str:
-        """The process's module and first argument (``-m rt_pipeline run``, ``-m hw_emulators.devices.camera``)."""
-        with contextlib.suppress(OSError):
-            return " ".join(Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")[1:4])
-        return str(pid)
 
     def communicate(self) -> str:
         with contextlib.suppress(subprocess.TimeoutExpired):
