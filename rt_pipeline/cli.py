@@ -986,14 +986,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("reproduce", help="the thesis's seven sets over several seeds, beside Tables 5-1 to 5-4")
     p.add_argument("--estimators", default="lmi,thesis",
-                   help="comma-separated, each run in the workstation beside the default estimator, which is always "
-                        "run: the summary's headline (default: lmi,thesis, the designed and the printed gains)")
+                   help="comma-separated, each analysed on every run beside the default estimator, which is always "
+                        "there: the summary's headline; the run's workstation runs the first that can be built, the "
+                        "others run on its measurements (default: lmi,thesis, the designed and the printed gains)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="(default: lockstep)")
     p.add_argument("--seeds", type=_seed_count, default=5, help="seeds per set: 0, 1, ... (default 5)")
     p.add_argument("--sets", default=None, help="comma-separated set names (default: all seven)")
     p.add_argument("--duration", type=_duration, default=None, help="seconds per run (default: the set's)")
     p.add_argument("--out", metavar="DIR", type=_out_dir, default="out/reproduce", help="(default: out/reproduce)")
-    p.add_argument("--keep-recordings", action="store_true", help="keep every run's MCAP (about 80 MB each)")
+    p.add_argument("--keep-recordings", action="store_true",
+                   help="keep every run's MCAP (about 80 MB each; one per set and seed, named by the estimator its "
+                        "workstation ran)")
     p.add_argument("--jobs", type=_job_count, default=None,
                    help="lockstep runs at a time (default: one per core; real-time runs go one at a time)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

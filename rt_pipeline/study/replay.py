@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import bisect
 import dataclasses
+import json
+import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -208,6 +210,30 @@ class EstimatorRun:
                                    valid=np.all(np.isfinite(self.position), axis=1))
 
 
+def _replayed(rec: Recording, cfg: ExperimentConfig, name: str, counters: WorkstationCounters, pixels=None,
+              velocities: list[dict] | None = None) -> Iterator[tuple[dict, int, int, tuple, tuple, bool]]:
+    """Per recorded estimate: (its record, status, flags, x_hat, position, started) of the estimator ``name``
+    run by the workstation's rules (``FrameEstimation``, its books in ``counters``) on the recording's
+    measurements; ``started``: the estimator has had its first measurement. ``make_estimator``'s errors are
+    raised before the first row."""
+    estimator = make_estimator(cfg, name)
+    tracker = make_tracker(cfg)
+    if velocities is None:
+        velocities = rec.topics.get(keys.WORKSTATION_VELOCITY, [])
+    estimation = FrameEstimation(estimator, cfg.observer, counters)
+    fed = 0
+    for k, e in enumerate(rec.topics.get(keys.ESTIMATE, [])):
+        while fed < min(e.get("velocities_used", 0), len(velocities)):
+            v = velocities[fed]
+            estimation.add_velocity(CameraVelocity(v["seq"], v["sample_time_ns"], tuple(v["v_c"]), tuple(v["omega"])))
+            fed += 1
+        y = None
+        if not e["flags"] & Estimate.FLAG_NO_MEASUREMENT:
+            y = tracker.normalise(*(e["pixel"] if pixels is None else pixels[k]))
+        status, flags = estimation.estimate(e["sample_time_ns"], y)
+        yield e, status, flags, estimator.x_hat, estimator.position, estimation.t_first_ns is not None
+
+
 def run_on_recording(rec: Recording, cfg: ExperimentConfig, name: str, pixels=None,
                      velocities: list[dict] | None = None) -> EstimatorRun:
     """The estimator ``name`` on the recording's own measurements, by the workstation's rules
@@ -217,27 +243,37 @@ def run_on_recording(rec: Recording, cfg: ExperimentConfig, name: str, pixels=No
 
     ``pixels`` (one [u, v] per estimate) and ``velocities`` (records like ``rtp/workstation/velocity``'s) replace
     the recorded ones, e.g. by the true projection or the true twist (``benchmarks/bias_breakdown.py``)."""
-    estimator = make_estimator(cfg, name)
-    tracker = make_tracker(cfg)
-    if velocities is None:
-        velocities = rec.topics.get(keys.WORKSTATION_VELOCITY, [])
     counters = WorkstationCounters()
-    estimation = FrameEstimation(estimator, cfg.observer, counters)
-    fed = 0
-    out, times = [], []
-    for k, e in enumerate(rec.topics.get(keys.ESTIMATE, [])):
-        while fed < min(e.get("velocities_used", 0), len(velocities)):
-            v = velocities[fed]
-            estimation.add_velocity(CameraVelocity(v["seq"], v["sample_time_ns"], tuple(v["v_c"]), tuple(v["omega"])))
-            fed += 1
-        t_ns = e["sample_time_ns"]
-        y = None
-        if not e["flags"] & Estimate.FLAG_NO_MEASUREMENT:
-            y = tracker.normalise(*(e["pixel"] if pixels is None else pixels[k]))
-        estimation.estimate(t_ns, y)
-        times.append(t_ns)
-        out.append(estimator.position if estimation.t_first_ns is not None else (np.nan,) * 3)
-    t0 = estimation.t_first_ns if estimation.t_first_ns is not None else 0
+    times, out, t_first = [], [], None
+    for e, _, _, _, position, started in _replayed(rec, cfg, name, counters, pixels, velocities):
+        times.append(e["sample_time_ns"])
+        out.append(position if started else (np.nan,) * 3)
+        if started and t_first is None:
+            t_first = e["sample_time_ns"]
     costs = counters.observer_us
-    return EstimatorRun(name, (np.array(times, dtype=float) - t0) / 1e9, np.array(out, dtype=float),
+    return EstimatorRun(name, (np.array(times, dtype=float) - (t_first or 0)) / 1e9, np.array(out, dtype=float),
                         float(np.median(costs)) if costs else float("nan"))
+
+
+def with_estimator(rec: Recording, cfg: ExperimentConfig, name: str) -> Recording:
+    """The recording as its run would have been with the estimator ``name`` in the workstation: every estimate
+    record's x_hat, position, status and flags from ``name`` on the run's measurements (``run_on_recording``),
+    and the recorded config and run facts naming it; everything else (frames, tracks, velocities, counters)
+    the recording's own. The estimator takes no part in what is measured (the robots, the camera, the tracker
+    and the link never read it), so ``analyse`` of this equals the analysis of a run made with ``name``, and
+    costs a few milliseconds instead of a run. ``cfg``: the run's resolved config (its Kc)."""
+    estimates = []
+    for e, status, flags, x_hat, position, _ in _replayed(rec, cfg, name, WorkstationCounters()):
+        estimates.append(e | {"x_hat": _as_read(x_hat), "position": _as_read(position), "status": int(status),
+                              "flags": int(flags)})
+    config = rec.config
+    config["observer"] = dict(config["observer"], estimator=name)
+    metadata = dict(rec.metadata)
+    metadata["rtp.config"] = {"json": json.dumps(config)}
+    metadata["rtp.run"] = dict(metadata.get("rtp.run", {}), estimator=json.dumps(name))
+    return dataclasses.replace(rec, topics=rec.topics | {keys.ESTIMATE: estimates}, metadata=metadata)
+
+
+def _as_read(values: tuple) -> list:
+    """Numbers as a recording reads them back (JSON: a NaN is null)."""
+    return [float(v) if math.isfinite(v) else None for v in values]

@@ -1,8 +1,10 @@
 """``rtp reproduce``: the thesis's seven experiment sets, several seeds each, beside Tables 5-1 to 5-4.
 
-For every set, estimator (by default the project's default estimator, ``lmi`` and ``thesis``: the UIO with the
-designed and with the printed gains) and seed (0, 1, ...) a full run (lockstep by default: deterministic, all
-components in one process) is recorded and analysed; the markdown summary starts with its headline, the default
+For every set and seed (0, 1, ...) one full run (lockstep by default: deterministic, all components in one
+process) is recorded and analysed with every estimator (by default the project's default estimator, ``lmi`` and
+``thesis``: the UIO with the designed and with the printed gains): the run's workstation runs the first, the
+others run on its measurements (``run_one``), which gives each the analysis of a run of its own. The markdown
+summary starts with its headline, the default
 estimator's RMS against the thesis's per set and axis, then gives per estimator, set and axis the steady-state
 RMS in mm (mean, and spread over the seeds when there is more than one) beside the thesis's value, and the times
 to 5 cm and 2 cm. Every run uses the Kc of its ``camera.K_c_source`` (by default re-estimated by Eq. 2-15
@@ -30,29 +32,58 @@ from rt_pipeline.launch.lockstep import run_lockstep
 from rt_pipeline.launch.realtime import run_realtime
 from rt_pipeline.study.analysis import analyse
 from rt_pipeline.study.kc import resolve_kc
+from rt_pipeline.study.replay import with_estimator
 
 #: the sets of Tables 5-1 and 5-2
 KC_SETS = ("exp1_set2", "exp2_set1")
 
 
-def run_one(cfg: ExperimentConfig, estimator: str, seed: int, out_dir: Path, mode: str = "lockstep",
-            keep: bool = True) -> dict:
-    """One recorded run of the set with ``estimator`` in the workstation and the Kc of its
-    ``camera.K_c_source`` (``study.kc``); its analysis's summary, or ``{"unavailable": why}`` for an estimator
-    that cannot be built for the set (a design that is infeasible there)."""
-    cfg = dataclasses.replace(cfg, observer=dataclasses.replace(cfg.observer, estimator=estimator))
-    cfg, kc = resolve_kc(cfg)
-    path = out_dir / f"{cfg.experiment.id}_{estimator}_{mode}_seed{seed}.mcap"
-    try:
-        if mode == "lockstep":  # analysed from memory; a file (about 80 MB, every frame) only when it is kept
-            rec = run_lockstep(cfg, seed=seed, recording=path if keep else None, notices=False, kc=kc.to_dict(),
-                               in_memory=True).recording
-        else:
-            run_realtime(cfg, seed=seed, recording=path, status=False, kc=kc.to_dict())
-            rec = read_recording(path, skip=(FRAME_TOPIC,))
-    except (EstimatorUnavailableError, DesignError) as exc:  # this estimator for this set: said in its row
-        return {"unavailable": str(exc)}
-    summary = analyse(rec).summary()
+def run_one(cfg: ExperimentConfig, estimators: tuple[str, ...], seed: int, out_dir: Path, mode: str = "lockstep",
+            keep: bool = True) -> list[dict]:
+    """One recorded run of the set and seed with the Kc of its ``camera.K_c_source`` (``study.kc``), and every
+    estimator of ``estimators`` on its measurements; their analyses' summaries in that order, ``{"unavailable":
+    why}`` for an estimator that cannot be built for the set (a design that is infeasible there).
+
+    The run's workstation runs the first estimator that can be built; every other one runs on the frames'
+    tracks and the velocity samples the workstation had (``replay.with_estimator``). The estimator takes no
+    part in what is measured, so each summary is the one a run of its own with that estimator gives (in
+    lockstep exactly: ``tests/study/test_reproduce.py``), and a set costs one run, not one per estimator."""
+    summaries: dict[str, dict] = {}
+    rec = resolved = None
+    for estimator in estimators:  # the run, with the first estimator that can be built
+        cfg_e, kc = resolve_kc(_with_estimator(cfg, estimator))
+        path = out_dir / f"{cfg_e.experiment.id}_{estimator}_{mode}_seed{seed}.mcap"
+        try:
+            if mode == "lockstep":  # analysed from memory; a file (about 80 MB, every frame) only when it is kept
+                rec = run_lockstep(cfg_e, seed=seed, recording=path if keep else None, notices=False,
+                                   kc=kc.to_dict(), in_memory=True).recording
+            else:
+                run_realtime(cfg_e, seed=seed, recording=path, status=False, kc=kc.to_dict())
+                rec = read_recording(path, skip=(FRAME_TOPIC,))
+        except (EstimatorUnavailableError, DesignError) as exc:  # this estimator for this set: said in its row
+            summaries[estimator] = {"unavailable": str(exc)}
+            continue
+        summaries[estimator] = _kept(analyse(rec).summary(), path, keep)
+        resolved = cfg_e
+        break
+    for estimator in estimators:
+        if estimator in summaries or rec is None:
+            continue
+        try:
+            replayed = with_estimator(rec, _with_estimator(resolved, estimator), estimator)
+        except (EstimatorUnavailableError, DesignError) as exc:
+            summaries[estimator] = {"unavailable": str(exc)}
+            continue
+        summaries[estimator] = _kept(analyse(replayed).summary(), path, keep)
+    return [summaries[e] for e in estimators]
+
+
+def _with_estimator(cfg: ExperimentConfig, estimator: str) -> ExperimentConfig:
+    return dataclasses.replace(cfg, observer=dataclasses.replace(cfg.observer, estimator=estimator))
+
+
+def _kept(summary: dict, path: Path, keep: bool) -> dict:
+    """The summary, its recording named only when the file is kept (a real-time run's is removed otherwise)."""
     if not keep:
         path.unlink(missing_ok=True)
         summary["recording"] = None
@@ -90,8 +121,8 @@ def reproduce(sets: list[str] | None = None, seeds: int = 5, estimators: tuple[s
     headline = default_estimator()
     estimators = tuple(dict.fromkeys((headline, *(estimators or ("lmi", "thesis")))))
     out_dir.mkdir(parents=True, exist_ok=True)
-    runs = [(with_duration(load_config(name), duration_s), est, seed, out_dir, mode, keep_recordings)
-            for name in sets for est in estimators for seed in range(seeds)]
+    runs = [(with_duration(load_config(name), duration_s), estimators, seed, out_dir, mode, keep_recordings)
+            for name in sets for seed in range(seeds)]
     kc_runs = _kc_runs(estimators[0], out_dir, mode, duration_s) if "exp1_set1" in sets else []
     for cfg, *_ in runs + kc_runs:  # one calibration run per camera, here: the workers find it cached
         resolve_kc(cfg)
@@ -99,16 +130,17 @@ def reproduce(sets: list[str] | None = None, seeds: int = 5, estimators: tuple[s
     with Progress(progress, len(runs) + len(kc_runs)) as bar:
         summaries = _run_all(runs + kc_runs, workers, bar)
     results: dict[tuple[str, str], list[dict]] = {}
-    for (cfg, est, *_), summary in zip(runs, summaries, strict=False):
-        results.setdefault((cfg.experiment.id, est), []).append(summary)
-    kc_rows = _kc_rows(kc_runs, summaries[len(runs):]) if kc_runs else []
+    for (cfg, ests, *_), per_estimator in zip(runs, summaries, strict=False):
+        for est, summary in zip(ests, per_estimator, strict=True):
+            results.setdefault((cfg.experiment.id, est), []).append(summary)
+    kc_rows = _kc_rows(kc_runs, [s[0] for s in summaries[len(runs):]]) if kc_runs else []
     return _markdown(sets, estimators, seeds, results, kc_rows, mode, headline)
 
 
-def _run_all(runs: list[tuple], workers: int, bar: Progress) -> list[dict]:
-    """``run_one(*run)`` for every run, in this process (``workers`` 1) or on that many processes; the summaries
-    in the order of ``runs``."""
-    label = [f"{cfg.experiment.id} {est} seed {seed}" for cfg, est, seed, *_ in runs]
+def _run_all(runs: list[tuple], workers: int, bar: Progress) -> list[list[dict]]:
+    """``run_one(*run)`` for every run, in this process (``workers`` 1) or on that many processes; each run's
+    summaries (one per estimator) in the order of ``runs``."""
+    label = [f"{cfg.experiment.id} seed {seed}" for cfg, _, seed, *_ in runs]
     if workers == 1:
         out = []
         for run, text in zip(runs, label, strict=True):
@@ -116,7 +148,7 @@ def _run_all(runs: list[tuple], workers: int, bar: Progress) -> list[dict]:
             out.append(run_one(*run))
             bar.advance()
         return out
-    summaries: list[dict | None] = [None] * len(runs)
+    summaries: list[list[dict] | None] = [None] * len(runs)
     # spawn: a fresh interpreter per worker, nothing of this process's threads (the progress bar's) inherited
     with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         pending = {pool.submit(run_one, *run): i for i, run in enumerate(runs)}
@@ -143,7 +175,7 @@ def _kc_runs(estimator: str, out_dir: Path, mode: str, duration_s: float | None)
         cfg = with_duration(load_config(name), duration_s)
         for source, folder in (("configured", "kc_calibrated"), ("reestimated", "kc_reestimated")):
             camera = dataclasses.replace(cfg.camera, K_c_source=source)
-            runs.append((dataclasses.replace(cfg, camera=camera), estimator, 0, out_dir / folder, mode, False))
+            runs.append((dataclasses.replace(cfg, camera=camera), (estimator,), 0, out_dir / folder, mode, False))
     return runs
 
 
