@@ -58,6 +58,7 @@ from rt_pipeline.wire.messages import (
     decode,
     robot_state_values,
     robot_states_in,
+    robot_states_values,
     split_robot_states,
 )
 
@@ -189,9 +190,21 @@ def robot_state_record(data: bytes) -> dict | None:
     if data[:1] != _ROBOT_STATE_TYPE:
         return None
     try:
-        seq, t, q, qd, position, orientation = robot_state_values(data)
+        return _state_record(robot_state_values(data))
     except WireError:
         return None  # not a valid RobotState: recorded as what it is
+
+
+def robot_state_records(data: bytes) -> list[dict] | None:
+    """The records of a payload of RobotStates of one joint count (one, or a batch), None for any other payload
+    (``single_messages`` then splits it, and each part is recorded as what it is)."""
+    if data[:1] != _ROBOT_STATE_TYPE or (states := robot_states_values(data)) is None:
+        return None
+    return [_state_record(values) for values in states]
+
+
+def _state_record(values: tuple) -> dict:
+    seq, t, q, qd, position, orientation = values
     return {"seq": seq, "sample_time_ns": t, "q": q, "qd": qd, "position": position, "orientation": orientation,
             "type": "RobotState"}
 
@@ -263,18 +276,25 @@ class Recorder:
     def add(self, key: str, data: bytes, log_time_ns: int) -> None:
         """Record one payload received at ``log_time_ns``: an encoded message, or a batch of RobotStates (each
         recorded as its own message); undecodable bytes are counted, not fatal."""
+        if (states := robot_state_records(data)) is not None:  # most messages: without the message objects
+            self._add_states(key, states, int(log_time_ns))
+            return
         for message in single_messages(data):
             self._add_one(key, message, log_time_ns)
 
-    def _add_one(self, key: str, data: bytes, log_time_ns: int) -> None:
-        if (record := robot_state_record(data)) is not None:  # most messages: without the message object
-            channel = self._channels.get((key, "json")) or self._channel(key, "rtp.RobotState",
-                                                                          _schema_for(RobotState))
-            self._writer.add_message(channel, int(log_time_ns), record["sample_time_ns"], self._seq[key],
-                                     orjson.dumps(record))
-            self._seq[key] += 1
-            self.counts[key] += 1
+    def _add_states(self, key: str, states: list[dict], log_time_ns: int) -> None:
+        channel = self._channels.get((key, "json")) or self._channel(key, "rtp.RobotState", _schema_for(RobotState))
+        add, dumps, seq = self._writer.add_message, orjson.dumps, self._seq[key]
+        for record in states:
+            add(channel, log_time_ns, record["sample_time_ns"], seq, dumps(record))
+            seq += 1
             self._add_view(key, record, log_time_ns)
+        self._seq[key] = seq
+        self.counts[key] += len(states)
+
+    def _add_one(self, key: str, data: bytes, log_time_ns: int) -> None:
+        if (record := robot_state_record(data)) is not None:  # a part of a batch of mixed joint counts
+            self._add_states(key, [record], int(log_time_ns))
             return
         try:
             msg = decode(data)
@@ -487,12 +507,16 @@ class MemoryRecorder:
 
     def add(self, key: str, data: bytes, log_time_ns: int) -> None:
         """One payload, as ``Recorder.add`` takes it (a batch of RobotStates is one record each)."""
+        if (states := robot_state_records(data)) is not None:  # finite numbers only: as JSON reads them back
+            self.topics[key] += states
+            self.log_times[key] += [int(log_time_ns)] * len(states)
+            return
         for message in single_messages(data):
             self._add_one(key, message, log_time_ns)
 
     def _add_one(self, key: str, data: bytes, log_time_ns: int) -> None:
         self.log_times[key].append(int(log_time_ns))
-        if (state := robot_state_record(data)) is not None:  # finite numbers only: as JSON reads them back
+        if (state := robot_state_record(data)) is not None:  # a part of a batch of mixed joint counts
             self.topics[key].append(state)
             return
         try:

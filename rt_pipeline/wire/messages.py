@@ -345,6 +345,23 @@ def robot_state_values(data: bytes) -> tuple[int, int, tuple[float, ...], tuple[
     raise WireError("not a RobotState")
 
 
+def robot_states_values(data: bytes) -> list[tuple[int, int, tuple[float, ...], tuple[float, ...], Vec3,
+                                                   tuple[float, float, float, float]]] | None:
+    """``robot_state_values`` of every RobotState of a payload of one or more with the same joint count back to
+    back (a batch, ``split_robot_states``), oldest first; None for any other payload (the caller falls back to
+    ``split_robot_states``, which says what is wrong). One pass of one compiled unpack: the recorder's 1 kHz
+    streams."""
+    if len(data) <= _HEADER.size or (n := data[_HEADER.size]) > 16 or len(data) % _ROBOT_STATE[n].size:
+        return None
+    out = []
+    kind, version, q_end, qd_end = RobotState.TYPE, VERSION, 5 + n, 5 + 2 * n
+    for v in _ROBOT_STATE[n].iter_unpack(data):
+        if v[0] != kind or v[1] != version or v[4] != n:
+            return None
+        out.append((v[2], v[3], v[5:q_end], v[q_end:qd_end], v[qd_end:qd_end + 3], v[qd_end + 3:]))
+    return out
+
+
 def decode_frame(data: bytes) -> FrameHeader:
     """The header of a frame message whose pixels (``stride x height`` bytes at ``FrameHeader.SIZE``) fill the
     rest of the payload exactly; ``WireError`` for anything else."""

@@ -23,7 +23,9 @@ from rt_pipeline.wire.messages import (
     encode_robot_state,
     peek_header,
     robot_state_time,
+    robot_state_values,
     robot_states_in,
+    robot_states_values,
     split_robot_states,
 )
 
@@ -156,6 +158,8 @@ def test_a_batch_of_robot_states_splits_into_its_messages_in_order(states):
     assert split_robot_states(payload) == encoded
     assert robot_states_in(payload) == len(states)
     assert [decode(m) for m in split_robot_states(payload)] == states
+    one_count = len({len(s.q) for s in states}) == 1  # the batch decoder's case; others go message by message
+    assert robot_states_values(payload) == ([robot_state_values(m) for m in encoded] if one_count else None)
 
 
 def test_a_batch_with_a_bad_message_or_trailing_bytes_is_refused():
@@ -165,3 +169,7 @@ def test_a_batch_with_a_bad_message_or_trailing_bytes_is_refused():
         with pytest.raises(WireError):
             split_robot_states(bad)
         assert robot_states_in(bad) == 0
+        assert robot_states_values(bad) is None
+    other = bytearray(good + good)
+    other[len(good)] = Health.TYPE  # the second message's type byte, with a RobotState's length
+    assert robot_states_values(bytes(other)) is None
