@@ -23,6 +23,7 @@ from pathlib import Path
 
 from rich.console import Console
 from rich.live import Live
+from rich.text import Text
 
 from rt_pipeline.errors import LaunchError, UserError
 from rt_pipeline.experiment.config import ExperimentConfig, config_from_dict
@@ -676,7 +677,7 @@ class _StatusLine:
             h = states.get(name)
             if h is not None and h.state == ProcessState.RUNNING:
                 parts.append(f"{name} p99 {h.lateness_p99_us:.0f} us, missed {h.missed}")
-        self._live.update(" | ".join(parts))
+        self._live.update(Text(" | ".join(parts)))  # plain text: no markup parsing or highlighting, 10 times a second
 
     def close(self) -> None:
         if self._live:
