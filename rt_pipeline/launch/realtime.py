@@ -112,8 +112,10 @@ class _FaultWatch:
     in its loop's first tick), reported as a fault of kind "slow". One that exits before the end with a non-zero
     status or a signal has died. ``check()`` returns the new faults, each with the launcher's clock at detection;
     every message says what to do about it. A device outside the run's process tree (``remote``: on another host,
-    or started by hand) is watched by its health alone: silent for a timeout once running, it is lost (a cut
-    link to its host, or a stalled host)."""
+    or started by hand) is watched by its health alone: silent for a timeout once it has reported its loop
+    running, it is lost (a cut link to its host, or a stalled host); between the start command and that report
+    (its set-up, ``mlockall`` among it, which can hold its health thread up for a few hundred ms on a loaded
+    host) only after ``SILENT_FACTOR`` timeouts, as a process of the run's own tree."""
 
     def __init__(self, processes: list, hang_timeout_s: float, remote: tuple[str, ...] = ()) -> None:
         self.processes = processes
@@ -125,6 +127,7 @@ class _FaultWatch:
         self.finished: set[str] = set()
         self.faulted: set[str] = set()
         self.hung: set[str] = set()
+        self.loop_running: set[str] = set()  # reported RUNNING at least once (its loop has started)
         self.ticks: dict[str, int] = {}  # the newest tick count of each running loop
         self.progress_ns: dict[str, int] = {}  # when that count last advanced (or the loop started)
         self.slow: dict[str, int] = {}  # slow episodes per process
@@ -142,6 +145,8 @@ class _FaultWatch:
         self.last_ns[name] = now
         if state >= ProcessState.RUNNING:
             self.running.add(name)
+        if state == ProcessState.RUNNING:
+            self.loop_running.add(name)
         if state >= ProcessState.STOPPING:  # stopping, failed or held: no longer watched for silence
             self.finished.add(name)
         if state == ProcessState.RUNNING and ticks is not None and self.ticks.get(name) != ticks:
@@ -166,7 +171,8 @@ class _FaultWatch:
                     out.append(fault)
         for name in self.remote:
             silent_ns = now - self.last_ns.get(name, now)
-            if name in self.running and name not in self.finished | self.faulted and silent_ns > self.timeout_ns:
+            limit_ns = self.timeout_ns if name in self.loop_running else SILENT_FACTOR * self.timeout_ns
+            if name in self.running and name not in self.finished | self.faulted and silent_ns > limit_ns:
                 out.append(self._fault(name, "lost", now, f"no health from {name}, which runs outside this launcher, "
                                        f"for {silent_ns / 1e9:.2f} s: the link to its host is cut or its host "
                                        "stalled; what was received before is in the recording"))

@@ -162,6 +162,7 @@ def test_robots_on_another_host_give_the_one_host_result(tmp_path: Path, two_hos
     finally:
         for p in procs:
             p.end()
+    assert (out / "bench.json").exists(), (code, run.lines[-15:])  # a bench that ended without its numbers: why
     bench = json.loads((out / "bench.json").read_text())
     report = bench["run"]
     _judged(code, report)

@@ -73,3 +73,23 @@ def test_an_advancing_loop_is_not_slow_and_a_silent_one_is_not_called_slow(tmp_p
     assert watch.slow == {}
     time.sleep(3 * TIMEOUT_S)  # silent, runnable: not yet hung, and not judged slow either
     assert watch.check() == [] and watch.slow == {}
+
+
+def test_a_remote_device_is_lost_after_a_timeout_once_its_loop_runs_and_has_longer_before(tmp_path):
+    """A device on another host: its set-up after the start command (mlockall) may hold its health up; once it
+    has said its loop runs, a timeout of silence is a cut link."""
+    from rt_pipeline.launch.realtime import SILENT_FACTOR
+
+    watch = _FaultWatch([], hang_timeout_s=TIMEOUT_S, remote=("two_link",))
+    watch.watch_all()
+    time.sleep(2 * TIMEOUT_S)
+    assert watch.check() == []  # set-up: not yet lost
+    time.sleep(SILENT_FACTOR * TIMEOUT_S)
+    assert [f["kind"] for f in watch.check()] == ["lost"]
+
+    watch = _FaultWatch([], hang_timeout_s=TIMEOUT_S, remote=("two_link",))
+    watch.watch_all()
+    watch.heard("two_link", ProcessState.RUNNING, 1)
+    time.sleep(2 * TIMEOUT_S)
+    faults = watch.check()
+    assert [f["kind"] for f in faults] == ["lost"] and "link to its host is cut" in faults[0]["message"]
