@@ -31,12 +31,14 @@ def _plain(summary: dict) -> dict:
     return json.loads(json.dumps(summary, default=str))
 
 
-@pytest.mark.parametrize(("name", "seed"), [("exp2_set1", 3), ("exp1_set3", 1)])
-def test_an_estimator_on_another_runs_measurements_is_analysed_as_its_own_run(name: str, seed: int) -> None:
+@pytest.mark.parametrize(("name", "seed", "estimators"), [("exp2_set1", 3, ("lmi", "ekf", "thesis")),
+                                                          ("exp1_set3", 1, ("scheduled",))])
+def test_an_estimator_on_another_runs_measurements_is_analysed_as_its_own_run(name: str, seed: int,
+                                                                             estimators: tuple[str, ...]) -> None:
     """A moving target and a static one, the faults of neither: every field of the summary (RMS, times to
     5 cm and 2 cm, flags, verdict, prediction) is the same, bit for bit."""
     _, carrier = _run(_short(name, 4.0), "riccati", seed)
-    for estimator in ("lmi", "ekf", "thesis"):
+    for estimator in estimators:
         cfg, rec = _run(_short(name, 4.0), estimator, seed)
         own = _plain(analyse(rec).summary())
         replayed = _plain(analyse(with_estimator(carrier, cfg, estimator)).summary())
