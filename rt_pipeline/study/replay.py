@@ -260,8 +260,9 @@ def with_estimator(rec: Recording, cfg: ExperimentConfig, name: str) -> Recordin
     record's x_hat, position, status and flags from ``name`` on the run's measurements (``run_on_recording``),
     and the recorded config and run facts naming it; everything else (frames, tracks, velocities, counters)
     the recording's own. The estimator takes no part in what is measured (the robots, the camera, the tracker
-    and the link never read it), so ``analyse`` of this equals the analysis of a run made with ``name``, and
-    costs a few milliseconds instead of a run. ``cfg``: the run's resolved config (its Kc)."""
+    and the link never read it), so ``analyse`` of this equals the analysis of a run made with ``name`` (in
+    lockstep field for field; in real time the timings are the recorded run's), for a tenth of a second instead
+    of a run. ``cfg``: the run's resolved config (its Kc)."""
     estimates = []
     for e, status, flags, x_hat, position, _ in _replayed(rec, cfg, name, WorkstationCounters()):
         estimates.append(e | {"x_hat": _as_read(x_hat), "position": _as_read(position), "status": int(status),

@@ -4,13 +4,12 @@ For every set and seed (0, 1, ...) one full run (lockstep by default: determinis
 process) is recorded and analysed with every estimator (by default the project's default estimator, ``lmi`` and
 ``thesis``: the UIO with the designed and with the printed gains): the run's workstation runs the first, the
 others run on its measurements (``run_one``), which gives each the analysis of a run of its own. The markdown
-summary starts with its headline, the default
-estimator's RMS against the thesis's per set and axis, then gives per estimator, set and axis the steady-state
-RMS in mm (mean, and spread over the seeds when there is more than one) beside the thesis's value, and the times
-to 5 cm and 2 cm. Every run uses the Kc of its ``camera.K_c_source`` (by default re-estimated by Eq. 2-15
-from a calibration run of exp1_set1, ``study.kc``, as the thesis did before its Tables 5-3 and 5-4); the Tables
-5-1/5-2 experiment runs Exp. I set 2 and Exp. II set 1 with the configured (calibrated) Kc and with the
-re-estimated one.
+summary starts with its headline, the default estimator's RMS against the thesis's per set and axis, then gives
+per estimator, set and axis the steady-state RMS in mm (mean, and spread over the seeds when there is more than
+one) beside the thesis's value, and the times to 5 cm and 2 cm. Every run uses the Kc of its
+``camera.K_c_source`` (by default re-estimated by Eq. 2-15 from a calibration run of exp1_set1, ``study.kc``,
+as the thesis did before its Tables 5-3 and 5-4); the Tables 5-1/5-2 experiment runs Exp. I set 2 and Exp. II
+set 1 with the configured (calibrated) Kc and with the re-estimated one.
 """
 
 from __future__ import annotations
