@@ -129,6 +129,12 @@ class RunAnalysis:
         }
 
 
+def valid_estimates(status: np.ndarray, flags: np.ndarray, position: np.ndarray) -> np.ndarray:
+    """Which estimates count (a bool per frame): the estimator's status not an error, the frame measured (not
+    predicted across a lost track), a finite depth."""
+    return (status >= 0) & (flags & Estimate.FLAG_NO_MEASUREMENT == 0) & np.isfinite(position[:, 2])
+
+
 def analyse(rec: Recording, prediction: ConvergencePrediction | None = None) -> RunAnalysis:
     """The run's numbers, counts and verdict from its recording. ``prediction``: the run's convergence prediction
     if the caller has it (otherwise it is made from the recorded config). A recording whose config does not
@@ -143,7 +149,7 @@ def analyse(rec: Recording, prediction: ConvergencePrediction | None = None) -> 
     estimate = np.array([e["position"] for e in estimates], dtype=float).reshape(n, 3)
     flags = np.array([e["flags"] for e in estimates], dtype=int)
     status = np.array([e["status"] for e in estimates], dtype=int)
-    valid = (status >= 0) & (flags & Estimate.FLAG_NO_MEASUREMENT == 0) & np.isfinite(estimate[:, 2])
+    valid = valid_estimates(status, flags, estimate)
     truth_from = "state" if topics.get("rtp/puma/state") and topics.get("rtp/two_link/state") else "truth"
     truth = relative_position(topics.get(f"rtp/puma/{truth_from}", []), topics.get(f"rtp/two_link/{truth_from}", []),
                               t_ns)

@@ -38,7 +38,7 @@ from rt_pipeline.io.recorder import Recording
 from rt_pipeline.nodes.inputs import FrameRecord, open_camera_source
 from rt_pipeline.nodes.workstation import FrameEstimation, Workstation, WorkstationCounters
 from rt_pipeline.rt.lockstep import MemoryBus
-from rt_pipeline.study.analysis import RunAnalysis
+from rt_pipeline.study.analysis import RunAnalysis, valid_estimates
 from rt_pipeline.wire import keys
 from rt_pipeline.wire.messages import CameraVelocity, Estimate, FrameHeader
 
@@ -203,11 +203,14 @@ class EstimatorRun:
     t_s: np.ndarray  # frame times from the first tracked frame
     position: np.ndarray  # (n, 3), NaN before the first tracked frame
     update_us: float  # median compute time per frame
+    status: np.ndarray  # per frame, as the workstation would have published them
+    flags: np.ndarray
 
     def scored(self, recorded: RunAnalysis) -> RunAnalysis:
-        """The recording's analysis with this estimator's estimates in place of the workstation's."""
-        return dataclasses.replace(recorded, estimate=self.position,
-                                   valid=np.all(np.isfinite(self.position), axis=1))
+        """The recording's analysis with this estimator's estimates in place of the workstation's, counted by
+        the analysis's own rule (``valid_estimates``)."""
+        return dataclasses.replace(recorded, estimate=self.position, flags=self.flags,
+                                   valid=valid_estimates(self.status, self.flags, self.position))
 
 
 def _replayed(rec: Recording, cfg: ExperimentConfig, name: str, counters: WorkstationCounters, pixels=None,
@@ -244,15 +247,18 @@ def run_on_recording(rec: Recording, cfg: ExperimentConfig, name: str, pixels=No
     ``pixels`` (one [u, v] per estimate) and ``velocities`` (records like ``rtp/workstation/velocity``'s) replace
     the recorded ones, e.g. by the true projection or the true twist (``benchmarks/bias_breakdown.py``)."""
     counters = WorkstationCounters()
-    times, out, t_first = [], [], None
-    for e, _, _, _, position, started in _replayed(rec, cfg, name, counters, pixels, velocities):
+    times, out, statuses, flag_bits, t_first = [], [], [], [], None
+    for e, status, flags, _, position, started in _replayed(rec, cfg, name, counters, pixels, velocities):
         times.append(e["sample_time_ns"])
         out.append(position if started else (np.nan,) * 3)
+        statuses.append(status)
+        flag_bits.append(flags)
         if started and t_first is None:
             t_first = e["sample_time_ns"]
     costs = counters.observer_us
     return EstimatorRun(name, (np.array(times, dtype=float) - (t_first or 0)) / 1e9, np.array(out, dtype=float),
-                        float(np.median(costs)) if costs else float("nan"))
+                        float(np.median(costs)) if costs else float("nan"), np.array(statuses, dtype=int),
+                        np.array(flag_bits, dtype=int))
 
 
 def with_estimator(rec: Recording, cfg: ExperimentConfig, name: str) -> Recording:

@@ -13,7 +13,7 @@ from rt_pipeline.experiment.config import load_config
 from rt_pipeline.launch.lockstep import run_lockstep
 from rt_pipeline.study.analysis import analyse
 from rt_pipeline.study.kc import resolve_kc
-from rt_pipeline.study.replay import with_estimator
+from rt_pipeline.study.replay import run_on_recording, with_estimator
 from rt_pipeline.study.reproduce import run_one
 
 
@@ -57,6 +57,10 @@ def test_held_frames_and_lost_tracks_replay_as_the_workstation_had_them() -> Non
     own = _plain(analyse(rec).summary())
     assert own["degraded_frames"]["held"] > 0 and own["frames"]["lost"] > 0
     assert _plain(analyse(with_estimator(carrier, cfg, "lmi")).summary()) == own
+    # rtp compare's way (run_on_recording, scored on the carrier's analysis) counts the same frames
+    scored = run_on_recording(carrier, cfg, "lmi").scored(analyse(carrier))
+    assert dict(zip("xyz", map(float, scored.rms_m), strict=True)) == own["rms_m"]
+    assert scored.time_to(0.05) == own["time_to_5cm_s"]
 
 
 def test_run_one_gives_every_estimator_its_summary_and_names_the_unavailable(tmp_path: Path, monkeypatch) -> None:
