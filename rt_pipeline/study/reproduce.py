@@ -26,7 +26,7 @@ import rich.progress
 
 from rt_pipeline.errors import DesignError, EstimatorUnavailableError
 from rt_pipeline.experiment.config import ExperimentConfig, list_experiments, load_config
-from rt_pipeline.io.recorder import FRAME_TOPIC, read_recording
+from rt_pipeline.io.recorder import FRAME_TOPIC, Recording, read_recording
 from rt_pipeline.launch.lockstep import run_lockstep
 from rt_pipeline.launch.realtime import run_realtime
 from rt_pipeline.study.analysis import analyse
@@ -48,32 +48,31 @@ def run_one(cfg: ExperimentConfig, estimators: tuple[str, ...], seed: int, out_d
     part in what is measured, so each summary is the one a run of its own with that estimator gives (in
     lockstep exactly: ``tests/study/test_reproduce.py``), and a set costs one run, not one per estimator."""
     summaries: dict[str, dict] = {}
-    rec = resolved = None
+    rec = None
     for estimator in estimators:  # the run, with the first estimator that can be built
-        cfg_e, kc = resolve_kc(_with_estimator(cfg, estimator))
-        path = out_dir / f"{cfg_e.experiment.id}_{estimator}_{mode}_seed{seed}.mcap"
+        run_cfg, kc = resolve_kc(_with_estimator(cfg, estimator))
+        path = out_dir / f"{run_cfg.experiment.id}_{estimator}_{mode}_seed{seed}.mcap"
         try:
             if mode == "lockstep":  # analysed from memory; a file (about 80 MB, every frame) only when it is kept
-                rec = run_lockstep(cfg_e, seed=seed, recording=path if keep else None, notices=False,
+                rec = run_lockstep(run_cfg, seed=seed, recording=path if keep else None, notices=False,
                                    kc=kc.to_dict(), in_memory=True).recording
             else:
-                run_realtime(cfg_e, seed=seed, recording=path, status=False, kc=kc.to_dict())
+                run_realtime(run_cfg, seed=seed, recording=path, status=False, kc=kc.to_dict())
                 rec = read_recording(path, skip=(FRAME_TOPIC,))
+                if not keep:
+                    path.unlink(missing_ok=True)
         except (EstimatorUnavailableError, DesignError) as exc:  # this estimator for this set: said in its row
             summaries[estimator] = {"unavailable": str(exc)}
             continue
-        summaries[estimator] = _kept(analyse(rec).summary(), path, keep)
-        resolved = cfg_e
+        summaries[estimator] = _summary(rec, keep)
         break
     for estimator in estimators:
         if estimator in summaries or rec is None:
             continue
         try:
-            replayed = with_estimator(rec, _with_estimator(resolved, estimator), estimator)
+            summaries[estimator] = _summary(with_estimator(rec, _with_estimator(run_cfg, estimator), estimator), keep)
         except (EstimatorUnavailableError, DesignError) as exc:
             summaries[estimator] = {"unavailable": str(exc)}
-            continue
-        summaries[estimator] = _kept(analyse(replayed).summary(), path, keep)
     return [summaries[e] for e in estimators]
 
 
@@ -81,10 +80,10 @@ def _with_estimator(cfg: ExperimentConfig, estimator: str) -> ExperimentConfig:
     return dataclasses.replace(cfg, observer=dataclasses.replace(cfg.observer, estimator=estimator))
 
 
-def _kept(summary: dict, path: Path, keep: bool) -> dict:
-    """The summary, its recording named only when the file is kept (a real-time run's is removed otherwise)."""
+def _summary(rec: Recording, keep: bool) -> dict:
+    """The analysis's summary, its recording named only when the file is kept."""
+    summary = analyse(rec).summary()
     if not keep:
-        path.unlink(missing_ok=True)
         summary["recording"] = None
     return summary
 

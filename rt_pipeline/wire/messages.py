@@ -354,11 +354,10 @@ def robot_states_values(data: bytes) -> list[tuple[int, int, tuple[float, ...], 
     if len(data) <= _HEADER.size or (n := data[_HEADER.size]) > 16 or len(data) % _ROBOT_STATE[n].size:
         return None
     out = []
-    kind, version, q_end, qd_end = RobotState.TYPE, VERSION, 5 + n, 5 + 2 * n
     for v in _ROBOT_STATE[n].iter_unpack(data):
-        if v[0] != kind or v[1] != version or v[4] != n:
+        if v[0] != RobotState.TYPE or v[1] != VERSION or v[4] != n:
             return None
-        out.append((v[2], v[3], v[5:q_end], v[q_end:qd_end], v[qd_end:qd_end + 3], v[qd_end + 3:]))
+        out.append((v[2], v[3], *_state_fields(n, v[5:])))
     return out
 
 
